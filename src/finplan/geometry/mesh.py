@@ -26,6 +26,10 @@ MESH_SUFFIXES = (".stl", ".ply", ".obj", ".off")
 _V0, _E0, _E1, _D00, _N0, _FN, _ND = 0, 3, 6, 9, 13, 22, 25
 #: rays per block in MeshSurface._hits: 4,096 x 26 gathered terms (850 kB) stay in the L2 cache
 _BLOCK = 4096
+#: largest accepted |coordinate| of a mesh vertex [mm] (a 2,000 km part). trimesh merges vertices by
+#: rounding them to int64 at 1e8 steps per unit, which overflows from about 9e10: beyond this bound a
+#: mesh is refused before any processing rather than silently merged into the wrong shape
+MAX_COORD_MM = 1e9
 
 
 class MeshSurface(Surface):
@@ -46,9 +50,7 @@ class MeshSurface(Surface):
         f = np.asarray(mesh.faces)
         if f.size == 0 or v.size == 0:
             raise SurfaceError(f"{source or 'mesh'}: holds no triangles (empty or corrupt file)")
-        if not np.all(np.isfinite(v)):
-            i = int(np.argwhere(~np.isfinite(v))[0, 0])
-            raise SurfaceError(f"{source or 'mesh'}: vertex {i}: coordinates must be finite, got {v[i].tolist()}")
+        check_vertices(v, source or "mesh")
         if float(mesh.area) <= 0.0:
             raise SurfaceError(f"{source or 'mesh'}: all triangles are degenerate (zero area)")
         self._tri = np.asarray(mesh.triangles, dtype=float)
@@ -87,15 +89,27 @@ class MeshSurface(Surface):
 
     @staticmethod
     def _read_mesh(p: Path) -> Any:
+        """The processed trimesh of a file, its vertices checked as read, before trimesh's processing.
+
+        trimesh's processing drops faces with non-finite vertices and merges
+        vertices by rounding them to int64, so the file's own vertices are
+        checked first (:func:`check_vertices`: finite, within :data:`MAX_COORD_MM`),
+        then processed exactly as ``trimesh.load(..., process=True)`` would.
+        Reading an unprocessed mesh may compute with its bad values, which is
+        why numpy's floating-point warnings are silenced there.
+        """
         import trimesh
 
         try:
-            mesh = trimesh.load(str(p), force="mesh", process=True)
+            with np.errstate(all="ignore"):
+                mesh = trimesh.load(str(p), force="mesh", process=False)
         except Exception as exc:  # trimesh raises many kinds on corrupt files
             raise SurfaceError(f"{p}: not a readable {p.suffix[1:].upper()} mesh ({type(exc).__name__}: "
                                f"{str(exc).splitlines()[0] if str(exc) else 'corrupt'})") from None
         if not hasattr(mesh, "faces") or len(getattr(mesh, "faces", [])) == 0:
             raise SurfaceError(f"{p}: holds no triangles (empty or corrupt {p.suffix[1:].upper()} file)")
+        check_vertices(np.asarray(mesh.vertices, dtype=float), str(p))
+        mesh.process()
         return mesh
 
     @classmethod
@@ -336,12 +350,33 @@ class MeshSurface(Surface):
         }
 
 
+def check_vertices(v: FloatArray, source: str) -> None:
+    """Refuse vertices (n, 3) [mm] that are not finite or lie beyond :data:`MAX_COORD_MM`.
+
+    Raises
+    ------
+    SurfaceError
+        naming the first bad vertex (its index in ``v``, for an STL as read:
+        three per face, in the file's order) and its coordinates.
+    """
+    finite = np.isfinite(v)
+    if not finite.all():
+        i = int(np.argwhere(~finite)[0, 0])
+        raise SurfaceError(f"{source}: vertex {i}: coordinates must be finite, got {v[i].tolist()}")
+    big = np.abs(v) > MAX_COORD_MM
+    if big.any():
+        i = int(np.argwhere(big)[0, 0])
+        raise SurfaceError(f"{source}: vertex {i}: coordinates beyond +-{MAX_COORD_MM:.0e} mm, got {v[i].tolist()} "
+                           f"(is the mesh in millimetres?)")
+
+
 # -- the processed-mesh cache ------------------------------------------------------------
 
 #: arrays of a cache entry (an uncompressed ``.npz``)
 _CACHE_ARRAYS = ("vertices", "faces", "face_normals", "vertex_normals", "rows")
-#: bumped when what is cached, or how it is computed, changes
-_CACHE_VERSION = 1
+#: bumped when what is cached, or how it is computed, changes (2: vertices checked before processing,
+#: so no entry of a mesh with non-finite or huge vertices written by version 1 is read back)
+_CACHE_VERSION = 2
 
 
 def mesh_cache_dir() -> Path:
