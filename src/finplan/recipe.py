@@ -25,7 +25,7 @@ import yaml
 
 from .campaign.spec import ExperimentSpec, MachineSpec
 from .errors import RecipeError
-from .fileio import read_text
+from .fileio import MAX_SPEC_BYTES, read_text
 from .robots.spec import RobotSpec, resolve_robot_model
 from .sim.spec import ProcessSpec
 from .specs import BuildContext, RegistryNames, SpecIssue, build, json_schema, spec_field, to_plain
@@ -258,7 +258,7 @@ def parse_set(item: str) -> tuple[str, Any]:
     if not text.strip():
         return key, None
     try:
-        value = load_yaml(text, f"--set {key}").data
+        value = load_yaml(text, f"--set {key}", show_line=False).data
     except RecipeError as exc:
         raise RecipeError(str(exc).replace(": not valid YAML (", ": value is not valid YAML (", 1)) from None
     return key, value
@@ -299,7 +299,7 @@ def load_yaml_mapping(path: str | os.PathLike[str], what: str = "recipe") -> tup
     Alias bombs, recursive anchors and documents beyond :mod:`finplan.yamlio`'s
     bounds are refused with one line (RecipeError).
     """
-    text = read_text(path, what)
+    text = read_text(path, what, max_bytes=MAX_SPEC_BYTES)
     doc = load_yaml(text, str(path))
     data = doc.data
     if not isinstance(data, dict):

@@ -27,7 +27,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import FileInputError, SurfaceError
-from ..fileio import read_text
+from ..fileio import MAX_SPEC_BYTES, read_text
 from ..specs import BuildContext, build, spec_field
 from . import analytic
 from .nurbs import NurbsSurface
@@ -142,18 +142,15 @@ def load_surface_spec(path: str | Path) -> NurbsSurface:
 def load_geomdl_json(path: str | Path) -> NurbsSurface:
     """Read the first surface of a geomdl JSON exchange file."""
     p = Path(path)
-    text = read_text(p, "surface file")
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise SurfaceError(f"{p}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    text = read_text(p, "surface file", max_bytes=MAX_SPEC_BYTES)
+    doc = _parse_json(p, text)
     try:
         shape = doc["shape"]
         if shape.get("type") != "surface":
             raise SurfaceError(f"{p}: shape.type: expected 'surface', got {shape.get('type')!r}")
         data = shape["data"][0]
         cp = data["control_points"]
-        size_u, size_v = int(data["size_u"]), int(data["size_v"])
+        size_u, size_v = _net_size(p, data, "size_u"), _net_size(p, data, "size_v")
         pts = cp["points"]
         weights = cp.get("weights")
         deg_u, deg_v = data["degree_u"], data["degree_v"]
@@ -175,6 +172,26 @@ def load_geomdl_json(path: str | Path) -> NurbsSurface:
     surf = NurbsSurface(deg_u, deg_v, ku, kv, net, weights, source=str(p))
     _check_geomdl_reads(p, doc)
     return surf
+
+
+def _parse_json(p: Path, text: str) -> Any:
+    """``json.loads`` with its failures as one line: bad JSON, nesting beyond the
+    recursion limit, an integer beyond Python's digit limit."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SurfaceError(f"{p}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    except RecursionError:  # the C decoder unwinds cleanly; a geomdl net is 3 deep under shape.data
+        raise SurfaceError(f"{p}: refused: lists and objects nested too deeply for a geomdl surface") from None
+    except ValueError as exc:  # 'Exceeds the limit (4300 digits) for integer string conversion ...'
+        raise SurfaceError(f"{p}: not valid JSON for finplan ({str(exc).split(':')[0]})") from None
+
+
+def _net_size(p: Path, data: dict, key: str) -> int:
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise SurfaceError(f"{p}: shape.data[0].{key}: must be a whole number >= 1, got {value!r}")
+    return value
 
 
 def _check_geomdl_reads(p: Path, doc: dict) -> None:
