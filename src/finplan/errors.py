@@ -52,6 +52,12 @@ class LimitError(InputError):
     """A plan that exceeds a machine or actuator limit; nothing is sent."""
 
 
+class OutputPathError(InputError, OSError):
+    """An output path that cannot be written as asked: a folder, a block device or socket, a path under a
+    file, a folder without write permission, a symbolic link to a missing file, or one of the command's own
+    input files.  Nothing is written."""
+
+
 class DesignError(InputError):
     """A factor set that does not fit an orthogonal array, bad factor file."""
 
@@ -74,6 +80,11 @@ class WorkError(FinplanError, RuntimeError):
     """The input was valid but the work failed."""
 
     exit_code = 1
+
+
+class WriteError(WorkError, OSError):
+    """Writing an output failed part-way (disk full, file too large, I/O error, a closed stdout); no
+    half-written file is left (what already went to a device or stdout excepted)."""
 
 
 class InfeasiblePlanError(WorkError):
@@ -108,3 +119,4 @@ def unknown_name(kind: str, name: object, known: "list[str] | tuple[str, ...]") 
     close = difflib.get_close_matches(str(name), known, n=1)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
     return UnknownNameError(f"unknown {kind} '{name}'{hint}; known: {', '.join(known)}")
+

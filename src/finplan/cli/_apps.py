@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import io
 import os
 import re
 import sys
@@ -35,7 +36,13 @@ class FinplanGroup(typer.core.TyperGroup):
     * A usage error of the parser (unknown option, bad choice, missing
       argument) prints ``Error: <command>: <message>; try '<command> --help'``
       on one line and exits 2, not typer's boxed panel.
-    * A closed stdout (``finplan ... -o - | head``) ends quietly with exit 0.
+    * A closed pipe on stdout (``finplan ... -o - | head``) ends quietly with exit 0.
+    * An ``OSError`` that names a file, or a failed write on stdout (``> /dev/full``),
+      is the last resort for OS errors the library did not map itself:
+      ``Error: <file>: <strerror>`` (exit 2 for a path that cannot be used, 1 for a
+      failed write).  A command started with stdout closed (``>&-``) is refused
+      (exit 2) before it runs: what it prints would be lost, and the next file it
+      opened would take descriptor 1.
     * Anything else keeps its traceback: it is a bug.
 
     It also gives every command's help one placeholder style
@@ -62,16 +69,28 @@ class FinplanGroup(typer.core.TyperGroup):
             typer.echo("Error: interrupted", err=True)
             raise typer.Exit(130) from None
         except OSError as exc:
-            if exc.errno != errno.EPIPE:
+            if exc.errno == errno.EPIPE and exc.filename in (None, STDOUT_NAME):
+                # the reader of stdout went away (| head): what was asked for was delivered up to there
+                _detach_stdout()
+                raise typer.Exit(0) from None
+            mapped = os_error_line(exc)
+            if mapped is None:
                 raise
-            # the reader of stdout went away (| head): what was asked for was delivered up to there
-            _detach_stdout()
-            raise typer.Exit(0) from None
+            line, code = mapped
+            typer.echo(f"Error: {line}", err=True)
+            if exc.filename == STDOUT_NAME:
+                _detach_stdout()  # what is still buffered for it cannot be written either
+            raise typer.Exit(code) from None
 
     def main(self, args: Any = None, prog_name: Any = None, complete_var: Any = None,  # type: ignore[override]
              standalone_mode: bool = True, **extra: Any) -> Any:
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        if sys.stdout is None:  # started with descriptor 1 closed (>&-)
+            typer.echo("Error: standard output is closed; redirect it (> /dev/null) to discard what the "
+                       "command prints", err=True)
+            sys.exit(2)
+        _name_stdout()
         self._standalone = True
         try:
             code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
@@ -95,11 +114,16 @@ class FinplanGroup(typer.core.TyperGroup):
             code = 0
         try:
             sys.stdout.flush()
-        except OSError as exc:  # a closed pipe found at the last flush
-            if exc.errno != errno.EPIPE:
-                raise
+        except OSError as exc:  # a closed pipe (or a full disk) found at the last flush
+            if exc.errno == errno.EPIPE:
+                code = 0
+            else:
+                mapped = os_error_line(exc)
+                if mapped is None:
+                    raise
+                typer.echo(f"Error: {mapped[0]}", err=True)
+                code = code or mapped[1]
             _detach_stdout()
-            code = 0
         except ValueError:  # stdout already closed
             pass
         sys.exit(code)
@@ -138,6 +162,52 @@ def usage_error_line(exc: "UsageError") -> str:
         return f"Error: {message}"
     path = ctx.command_path
     return f"Error: {path}: {message.rstrip('.')}; try '{path} --help'"
+
+
+#: the ``filename`` of an OSError from a write on stdout (see :func:`_name_stdout`)
+STDOUT_NAME = "<stdout>"
+
+
+class _NamedStdoutRaw(io.FileIO):
+    """Descriptor 1 whose write errors carry ``filename='<stdout>'``, so a failed write on stdout is told
+    from any other OSError without a filename (which stays a bug with its traceback)."""
+
+    def write(self, b):  # type: ignore[no-untyped-def, override]
+        try:
+            return super().write(b)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, STDOUT_NAME) from None
+
+
+def _name_stdout() -> None:
+    """Put :class:`_NamedStdoutRaw` under ``sys.stdout`` when it is the process's descriptor 1 (the console
+    script; not a test runner's buffer)."""
+    out = sys.stdout
+    if not isinstance(out, io.TextIOWrapper) or isinstance(getattr(out.buffer, "raw", None), _NamedStdoutRaw):
+        return
+    try:
+        if out.fileno() != 1:
+            return
+        out.flush()
+    except (OSError, ValueError):
+        return
+    sys.stdout = io.TextIOWrapper(io.BufferedWriter(_NamedStdoutRaw(1, "w", closefd=False)),
+                                  encoding=out.encoding, errors=out.errors,
+                                  line_buffering=out.line_buffering, write_through=out.write_through)
+
+
+def os_error_line(exc: OSError) -> "tuple[str, int] | None":
+    """``(<file>: <what failed> (<strerror>), exit code)`` for an OSError on a named file or on stdout; None
+    for any other OSError (a bug: it keeps its traceback)."""
+    if exc.filename is None:
+        return None
+    from ..fileio import output_error
+
+    if exc.filename == STDOUT_NAME:
+        return str(output_error("standard output", "cannot write", exc)), 1
+    name = f"{exc.filename} -> {exc.filename2}" if exc.filename2 is not None else str(exc.filename)
+    err = output_error(name, type(exc).__name__, exc)
+    return f"{name}: {exc.strerror or type(exc).__name__}", err.exit_code
 
 
 def _detach_stdout() -> None:

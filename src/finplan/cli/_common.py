@@ -52,6 +52,18 @@ def no_stdout(path: Any, what: str = "a folder") -> None:
         raise InputError(f"--output -: this command writes {what}, which cannot go to stdout; give a path")
 
 
+def check_outputs(*outputs: "tuple[str, Any]", inputs: Any = ()) -> None:
+    """Check each ``(option, path)`` output file before any work (``-`` and None skipped): not a folder, a
+    block device, a path under a file or a dangling link, and none of the command's ``inputs``
+    (``(label, path)`` pairs, e.g. :func:`finplan.fileio.input_files` of the recipe).  OutputPathError, exit 2."""
+    from ..fileio import check_output_path
+
+    inputs = list(inputs)
+    for option, path in outputs:
+        if path is not None and not is_stdout(path):
+            check_output_path(path, inputs, option)
+
+
 def echo_json(data: Any) -> None:
     """Print ``data`` as strict JSON (non-finite numbers as null; see :mod:`finplan.jsonio`)."""
     from ..jsonio import json_text

@@ -9,7 +9,7 @@ from typing import Any, Optional
 import typer
 
 from ._apps import calibrate_app
-from ._common import Format, echo_json, is_stdout
+from ._common import Format, check_outputs, echo_json, is_stdout
 
 _OUT_HELP = "Write the fitted values as a recipe fragment (YAML) here; '-' is stdout (default: none)."
 
@@ -57,6 +57,7 @@ def payload(readings: Path = typer.Argument(..., metavar="READINGS",
     """Payload mass, centre of mass and sensor offsets from readings at rest (seed 002 eq. 26-29)."""
     from ..calibrate.payload import fit_payload_csv
 
+    check_outputs(("--output", output), inputs=[("the readings", readings)])
     f = fit_payload_csv(readings)
     text = "\n".join([
         f"payload from {readings} ({f.n_readings} readings)",
@@ -84,6 +85,7 @@ def preston(data: Path = typer.Argument(..., metavar="DATA",
     """Preston's coefficient (depth = Kp p v t) with its confidence interval from measured removal."""
     from ..calibrate.preston import fit_preston_csv
 
+    check_outputs(("--output", output), inputs=[("the data", data)])
     f = fit_preston_csv(data, exponents.value, alpha, errors.value)
     lines = [f"preston from {data} ({f.n_points} trials), model {f.model}",
              f"  preston_mm2_n {f.preston_mm2_n:.5g}  ({100 * f.level:g} % interval {f.ci_low:.4g} .. {f.ci_high:.4g})"]
@@ -106,6 +108,7 @@ def stiffness(data: Path = typer.Argument(..., metavar="DATA", help="CSV: force_
     """Contact stiffness (force against indentation) for the cell's contact and the admittance controller."""
     from ..calibrate.stiffness import fit_stiffness_csv
 
+    check_outputs(("--output", output), inputs=[("the data", data)])
     f = fit_stiffness_csv(data)
     text = "\n".join([
         f"stiffness from {data} ({f.n_points} points)",

@@ -302,6 +302,9 @@ def sheet(source: Path = typer.Argument(..., metavar="SOURCE",
 
     if not is_stdout(output) and output.suffix.lower() not in (".html", ".htm"):
         raise InputError(f"{output}: a run sheet is HTML: give a .html file (or - for stdout)")
+    from ._common import check_outputs
+
+    check_outputs(("--output", output), inputs=[("the source", source)])
     text = run_sheet(source)
     if is_stdout(output):
         typer.echo(text, nl=False)

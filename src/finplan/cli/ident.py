@@ -10,7 +10,7 @@ import typer
 
 from ..plots import PLOT_METAVAR, check_plot_path, plot_help, write_picture
 from ._apps import ident_app
-from ._common import Format, echo_json, is_stdout
+from ._common import Format, check_outputs, echo_json, is_stdout
 
 
 class Kind(str, Enum):
@@ -67,6 +67,7 @@ def excite(kind: Kind = typer.Option(..., "--kind", help="multisine (tones on FF
     from ..ident import design
 
     check_plot_path(plot)
+    check_outputs(("--output", output), ("--plot", plot))
     exc = design(kind.value, rate_hz, duration_s, _pair(band_hz, "--band-hz"), amplitude, offset, periods)
     picture = None
     if plot is not None:
@@ -126,6 +127,7 @@ def fit(log: Path = typer.Argument(..., metavar="LOG", help="Log CSV with a head
         from ..errors import InputError
 
         raise InputError("--output -: the model is a file; give a path (the figures go to stdout)")
+    check_outputs(("--output", output), ("--plot", plot), inputs=[("the log", log)])
     u, y, dt = read_log(log, input_col, output_col, time_col, rate_hz)
     res = identify(u, y, dt, _orders(orders), validate, not no_refine, min_fit, (input_col, output_col),
                    source=log.name)

@@ -11,7 +11,7 @@ import typer
 
 from ..plots import PATH_FORMATS, PLOT_METAVAR, check_plot_path, plot_help, write_picture
 from ._apps import path_app
-from ._common import Format, SetList, echo_json, is_stdout, lenient_option, set_option, with_lenient
+from ._common import Format, SetList, check_outputs, echo_json, is_stdout, lenient_option, set_option, with_lenient
 
 
 class OutputFormat(str, Enum):
@@ -49,6 +49,9 @@ def generate(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe Y
         raise InputError("--output-format: needs --output FILE (or -o - for stdout)")
     plot_kind = check_plot_path(plot, PATH_FORMATS)  # before any work
     r = load_recipe(recipe, with_lenient(sets, lenient))
+    from ..fileio import input_files
+
+    check_outputs(("--output", out), ("--plot", plot), inputs=input_files(r))  # before the work (D1, D13)
     p = plan(r)  # the writer passes the machine-limits gate (finplan.limits) before it writes
     # render everything first, then write: a failure leaves no file behind
     if plot is not None:

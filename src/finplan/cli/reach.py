@@ -10,7 +10,7 @@ import typer
 
 from ..plots import PATH_FORMATS, PLOT_METAVAR, check_plot_path, plot_help, write_picture
 from ._apps import path_app
-from ._common import Format, SetList, echo_json, is_stdout, set_option
+from ._common import Format, SetList, check_outputs, echo_json, is_stdout, set_option
 
 #: joint trajectory formats of ``-o`` by extension
 JOINT_FORMATS = (".csv", ".json")
@@ -46,6 +46,9 @@ def reach(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML
                          f"got '{output.suffix or output.name}'")
     plot_kind = check_plot_path(plot, PATH_FORMATS)
     r = load_recipe(recipe, sets)
+    from ..fileio import input_files
+
+    check_outputs(("--output", output), ("--plot", plot), inputs=input_files(r))  # before the work
     p = plan(r)
     report = reach_report(p, search=search_spin)
     picture = None

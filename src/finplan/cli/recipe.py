@@ -37,7 +37,8 @@ def schema(output: Optional[Path] = typer.Option(None, "--output", "-o", metavar
     if output is None or is_stdout(output):
         typer.echo(text)
         return
-    from ..fileio import write_text_atomic
+    from ..fileio import check_output_path, write_text_atomic
 
+    check_output_path(output)
     write_text_atomic(output, text if text.endswith("\n") else text + "\n")
     typer.echo(f"wrote {output}", err=True)

@@ -78,6 +78,13 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
         raise InputError("--host and --port name the same thing (where to send): give one")
     port = host if host is not None else port  # the controller's address travels as RunOptions.port
     r = load_recipe(recipe, with_lenient(sets, lenient))
+    if output is not None or plot is not None:  # before the work: a run folder that cannot be one (D8, D13)
+        from ..fileio import check_output_dir, input_files
+        from ._common import check_outputs
+
+        if output is not None:
+            check_output_dir(output, "run folder", input_files(r))
+        check_outputs(("--plot", plot), inputs=input_files(r))
     if dry_run:
         d = plan_only(r, backend, port=port)
         tr = d.plan.trajectory

@@ -10,7 +10,7 @@ import typer
 
 from ..plots import ANALYSIS_FORMATS, ANALYSIS_VIEWS, PLOT_METAVAR, check_plot_path, plot_help, write_picture
 from ._apps import taguchi_app
-from ._common import is_stdout
+from ._common import check_outputs, is_stdout
 
 
 class OutFormat(str, Enum):
@@ -53,6 +53,7 @@ def design(
     from ..doe.design import load_factor_file
     from ..fileio import write_text_atomic
 
+    check_outputs(("--output", output), inputs=[("the factors file", factors_file)])  # before the work
     spec = load_factor_file(factors_file)
     d = spec.design(array, seed=seed, replicates=replicates, randomize=False if no_randomize else None)
     if output is not None and not is_stdout(output) and output.suffix.lower() in (".html", ".htm"):
@@ -73,6 +74,7 @@ def design(
         return
     noise_path = output.with_name(output.stem + ".noise.csv")
     if d.noise_array is not None:
+        check_outputs(("--output (its noise conditions)", noise_path), inputs=[("the factors file", factors_file)])
         write_text_atomic(noise_path, d.outer_to_pandas().to_csv(index=False, lineterminator="\n"))
     write_text_atomic(output, sheet)
     typer.echo(d.describe())
@@ -114,6 +116,7 @@ def analyze(
     from ..fileio import write_text_atomic
 
     check_plot_path(plot, ANALYSIS_FORMATS)  # before any work
+    check_outputs(("--output", output), ("--plot", plot), inputs=[("the results table", results)])
     values: list[float] = []
     for item in confirm:
         for part in item.split(","):
