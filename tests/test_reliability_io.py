@@ -94,6 +94,21 @@ def test_o_symlink_to_proc_self_stdout_prints_and_keeps_the_link(tmp_path):
     assert os.path.islink(link) and os.readlink(link) == "/proc/self/fd/1"
 
 
+def test_o_link_to_dev_stdout_appends_to_the_shells_file_in_order(tmp_path):
+    """``-o /dev/stdout >> log``: written through fd 1 (as ``-o -``), so the log keeps what it held."""
+    link = tmp_path / "out.csv"
+    link.symlink_to("/dev/stdout")
+    log = tmp_path / "log.txt"
+    log.write_text("before\n")
+    with open(log, "ab") as fh:
+        code, _, err = finplan("taguchi", "design", FACTORS, "--array", "L18", "-o", link, cwd=tmp_path, stdout=fh)
+    assert code == 0, err
+    text = log.read_text()
+    assert text.startswith("before\nrun,order,tool_diameter_mm,"), text
+    assert text.rstrip().endswith(f"wrote {link}")  # the summary follows the sheet
+    assert os.path.islink(link) and os.readlink(link) == "/dev/stdout"
+
+
 def test_o_symlink_to_a_file_rewrites_the_target_and_keeps_the_link(cli, tmp_path):
     real = tmp_path / "real.csv"
     real.write_text("old\n")

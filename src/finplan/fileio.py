@@ -5,7 +5,9 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import re
 import stat
+import sys
 import tempfile
 from pathlib import Path
 from typing import IO, Iterable, Iterator
@@ -55,14 +57,22 @@ def output_target(path: str | os.PathLike[str]) -> tuple[str, Path]:
 
     Returns ``("file", target)``: a regular file (new or existing) written atomically at ``target``
     (``path`` itself, or the regular file a symbolic link at ``path`` resolves to: the link is kept and
-    its target replaced); or ``("stream", path)``: a character device or a FIFO (``/dev/null``,
-    ``/dev/stdout``, a named pipe), written directly, with no temporary file and no rename, so the node
-    is never replaced.
+    its target replaced); ``("stream", path)``: a character device or a FIFO (``/dev/null``, a tty, a
+    named pipe), written directly, with no temporary file and no rename, so the node is never replaced;
+    or ``("fd", path)``: an open descriptor of this process named by ``/dev/stdout``, ``/dev/fd/N``,
+    ``/proc/self/fd/N`` (or a link to one), written through a copy of that descriptor, as ``-o -`` is.
 
     Raises :class:`~finplan.errors.OutputPathError` for a folder, a block device, a socket, a symbolic
     link to a missing file (not followed: it could create a file anywhere) and a path under a file.
     """
     p = Path(path)
+    n = _fd_of(p)
+    if n is not None:
+        try:
+            os.fstat(n)
+        except OSError as exc:
+            raise OutputPathError(f"{p}: descriptor {n} is not open ({exc.strerror})") from None
+        return "fd", p
     try:
         st = os.lstat(p)
     except FileNotFoundError:
@@ -236,8 +246,8 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "w", *, encoding: str
     kind, target = output_target(path)
     binary = "b" in mode
     text_args = {} if binary else {"encoding": encoding, "newline": newline}
-    if kind == "stream":
-        yield from _write_stream(path, mode, text_args)
+    if kind in ("stream", "fd"):
+        yield from _write_stream(path, mode, text_args, _fd_of(path) if kind == "fd" else None)
         return
     parent = target.parent
     if not parent.exists():
@@ -276,15 +286,43 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "w", *, encoding: str
         raise
 
 
-def _write_stream(path: Path, mode: str, text_args: dict) -> Iterator[IO]:
+_FD_PATH = re.compile(r"^/(?:proc/self|dev)/fd/(\d+)$")
+
+
+def _fd_of(path: Path) -> int | None:
+    """N when ``path`` is, or links to, ``/proc/self/fd/N`` or ``/dev/fd/N`` (``/dev/stdout`` is one)."""
+    p = os.path.abspath(path)
+    for _ in range(40):  # the kernel's own bound on a chain of links
+        m = _FD_PATH.match(p)
+        if m:
+            return int(m.group(1))
+        if not os.path.islink(p):
+            return None
+        try:
+            p = os.path.normpath(os.path.join(os.path.dirname(p), os.readlink(p)))
+        except OSError:
+            return None
+    return None
+
+
+def _write_stream(path: Path, mode: str, text_args: dict, fd_number: int | None = None) -> Iterator[IO]:
     """The body of :func:`atomic_write` for a character device or FIFO: opened as it is (no O_CREAT, so a
-    node removed meanwhile is not replaced by a file), no temporary file, no rename."""
+    node removed meanwhile is not replaced by a file), no temporary file, no rename.  ``fd_number``: an open
+    descriptor of this process (``/dev/stdout``), written through a duplicate of it, in order with what
+    Python already buffered for it."""
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_NOCTTY | getattr(os, "O_CLOEXEC", 0))
+        if fd_number is not None:
+            for std in (sys.stdout, sys.stderr):
+                with contextlib.suppress(AttributeError, OSError, ValueError):
+                    if std.fileno() == fd_number:
+                        std.flush()
+            fd = os.dup(fd_number)
+        else:
+            fd = os.open(path, os.O_WRONLY | os.O_NOCTTY | getattr(os, "O_CLOEXEC", 0))
     except OSError as exc:
         raise output_error(path, "cannot open for writing", exc) from None
     try:
-        if stat.S_ISREG(os.fstat(fd).st_mode):  # the node was swapped for a file since output_target
+        if fd_number is None and stat.S_ISREG(os.fstat(fd).st_mode):  # swapped for a file since output_target
             raise OutputPathError(f"{path}: became a regular file while it was being opened; nothing was written")
         fh = os.fdopen(fd, mode.replace("x", "w").replace("a", "w"), **text_args)
     except BaseException:
