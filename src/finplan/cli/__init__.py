@@ -1,30 +1,68 @@
 """finplan's command line: a thin layer over the library.
 
 Each command module registers its commands on the groups of
-:mod:`finplan.cli._apps`; this module imports them and exposes ``app`` and
-``main`` (the console script).
+:mod:`finplan.cli._apps`.  ``from finplan.cli import app`` imports them all;
+the console script (:func:`main`) imports only the modules of the command
+it was given (``finplan path generate`` loads ``cli/path.py`` and
+``cli/reach.py``, ``finplan --version`` none), since importing and building
+all of them is a third of a command's start-up.  ``--help``, a bare
+``finplan`` and an unknown command load them all.
 """
 
 from __future__ import annotations
 
 import importlib
-
-from ._apps import root as app
+import sys
+from typing import Any, Sequence
 
 # command modules, imported for their registrations (each imports only typer at the top)
 _COMMANDS = ("recipe", "surface", "path", "reach", "taguchi", "campaign", "run", "backends", "ident", "tune", "calibrate")
 
-for _name in _COMMANDS:
-    try:
-        importlib.import_module(f"{__name__}.{_name}")
-    except ModuleNotFoundError as _exc:  # a command module not written yet
-        if _exc.name != f"{__name__}.{_name}":
-            raise
+#: the command modules that register on each first word of a command line (a group, or the ``run``
+#: command), in the order of :data:`_COMMANDS`; tests/test_perf_path.py checks it against the registrations
+MODULES_OF: dict[str, tuple[str, ...]] = {
+    "recipe": ("recipe",), "surface": ("surface",), "path": ("path", "reach"), "taguchi": ("taguchi", "campaign"),
+    "run": ("run",), "backends": ("backends",), "ident": ("ident",), "tune": ("tune",), "calibrate": ("calibrate",),
+}
+
+
+def load_commands(names: Sequence[str] = _COMMANDS) -> None:
+    """Import the command modules ``names`` (a module already imported is not imported again)."""
+    for name in names:
+        try:
+            importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as exc:  # a command module not written yet
+            if exc.name != f"{__name__}.{name}":
+                raise
+
+
+def modules_for(args: Sequence[str]) -> tuple[str, ...]:
+    """The command modules a command line (without the program name) needs; all of them when unsure."""
+    from ._apps import HELP_NAMES
+
+    words = [a for a in args if not a.startswith("-")]
+    if words:
+        return MODULES_OF.get(words[0], _COMMANDS)
+    if "--version" in args and not any(a in HELP_NAMES for a in args):
+        return ()
+    return _COMMANDS
+
+
+def __getattr__(name: str) -> Any:
+    if name == "app":
+        from ._apps import root
+
+        load_commands()
+        return root
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main() -> None:
     """Console-script entry point."""
-    app()
+    from ._apps import root
+
+    load_commands(modules_for(sys.argv[1:]))
+    root()
 
 
 __all__ = ["app", "main"]

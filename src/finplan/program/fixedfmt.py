@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["fixed_block", "fixed_column", "int_block", "const_block", "join_rows", "text_block"]
+__all__ = ["fixed_block", "fixed_column", "int_block", "const_block", "join_rows", "text_block", "repr_column"]
 
 #: the largest |x| 10**d formatted from its scaled integer (an exact float integer range, margin kept)
 _EXACT_LIMIT = 2.0 ** 52
@@ -174,7 +174,7 @@ def const_block(text: str, n: int) -> np.ndarray:
     return np.broadcast_to(row, (n, len(row)))
 
 
-def join_rows(blocks: Sequence["np.ndarray | _Fixed"], sep: str = ",", end: str = "\n") -> bytes:
+def join_rows(blocks: Sequence["np.ndarray | _Fixed | _Repr"], sep: str = ",", end: str = "\n") -> bytes:
     """The rows of ``blocks`` (each (n, w_i) uint8, NUL-padded, or a :func:`fixed_column`) joined by ``sep``,
     each row ended by ``end``.
 
@@ -194,7 +194,7 @@ def join_rows(blocks: Sequence["np.ndarray | _Fixed"], sep: str = ",", end: str 
         if i and s:
             buf[:, at:at + len(s)] = np.frombuffer(s, np.uint8)
             at += len(s)
-        if isinstance(b, _Fixed):
+        if isinstance(b, (_Fixed, _Repr)):
             b.write(buf[:, at:at + b.shape[1]])
         else:
             buf[:, at:at + b.shape[1]] = b
@@ -202,3 +202,60 @@ def join_rows(blocks: Sequence["np.ndarray | _Fixed"], sep: str = ",", end: str 
     if e:
         buf[:, at:at + len(e)] = np.frombuffer(e, np.uint8)
     return buf.tobytes().translate(None, b"\0")  # bytes.translate deletes in one C pass, ~1.7x a boolean mask
+
+
+class _Repr:
+    """A column of rounded floats as ``repr`` writes them, ready to be written into a row buffer."""
+
+    def __init__(self, fixed: _Fixed, keep: np.ndarray, patch: dict[int, bytes]) -> None:
+        self.fixed, self.keep, self.patch = fixed, keep, patch
+        self.shape = fixed.shape
+
+    def write(self, out: np.ndarray) -> None:
+        f = self.fixed
+        f.write(out)
+        frac = out[:, 2 + 4 * f.groups:]
+        frac *= np.arange(f.decimals, dtype=np.int64)[None, :] < self.keep[:, None]  # trailing zeros to NUL
+        for i, text in self.patch.items():
+            out[i, :] = 0
+            out[i, :len(text)] = np.frombuffer(text, np.uint8)
+
+
+def repr_column(x: np.ndarray, decimals: int, nan: str = "null") -> "np.ndarray | _Repr":
+    """The column :func:`join_rows` writes as ``repr(v)`` of ``v = np.round(x, decimals) + 0.0``, per value.
+
+    Byte for byte what :func:`json.dumps` writes for ``np.round(x, decimals).tolist()`` (non-finite
+    values as ``nan``: JSON's ``null``).  numpy rounds ``x`` as ``rint(x 10**d) / 10**d``; while
+    ``|x| 10**d < 2**52`` that quotient's shortest round-trip text (``repr``) is the scaled
+    integer's digits with the point ``d`` places from the right and trailing zeros dropped (one
+    kept: ``3.0``), since no other number of at most ``d`` decimals lies within half a float spacing
+    of it.  Values below ``1e-4`` (``repr`` writes ``1.2e-05``) are formatted by Python; a column
+    holding values that cannot be scaled exactly goes through Python whole.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    d = int(decimals)
+    if not 1 <= d <= 22:
+        raise ValueError(f"decimals must be in 1..22, got {decimals}")
+    if not len(x):
+        return np.zeros((0, 0), np.uint8)
+    f = 10.0 ** d
+    with np.errstate(over="ignore", invalid="ignore"):
+        q = np.rint(x * f)
+    aq = np.abs(q)
+    if not (np.all(np.isfinite(aq)) and float(aq.max()) < _EXACT_LIMIT):
+        v = q / f + 0.0
+        return text_block([repr(t) if t == t and abs(t) != float("inf") else nan for t in v.tolist()])
+    qi = aq.astype(np.int64)
+    fixed = _Fixed(qi, q < 0, d)
+    fp = fixed.fp
+    keep = np.full(len(qi), d, np.int64)
+    for k in range(1, d):  # keep = d minus the trailing zeros of the fraction, at least 1
+        keep -= (fp % (10 ** k) == 0)
+    small = np.flatnonzero((qi != 0) & (qi < 10 ** (d - 4))) if d > 4 else np.zeros(0, np.int64)
+    patch = {}
+    if len(small):
+        v = q[small] / f + 0.0
+        patch = {int(i): repr(t).encode("ascii") for i, t in zip(small.tolist(), v.tolist())}
+        if max(len(t) for t in patch.values()) > fixed.shape[1]:  # wider than the fixed-point text
+            return text_block([repr(t) for t in (q / f + 0.0).tolist()])
+    return _Repr(fixed, keep, patch)

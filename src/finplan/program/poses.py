@@ -151,14 +151,49 @@ def json_data(tr: "Trajectory", decimals: int = 6) -> dict[str, Any]:
             "columns": list(COLUMNS + EXTRA), "rows": data.tolist()}
 
 
+def json_chunks(tr: "Trajectory", decimals: int = 6, block_rows: int = CSV_BLOCK_ROWS):
+    """The bytes of the trajectory JSON: ``json_text(json_data(tr, decimals), separators=(",", ":"))``.
+
+    The ``rows`` are formatted a whole column at a time (:func:`finplan.program.fixedfmt.repr_column`,
+    byte for byte :func:`json.dumps`' text of the rounded values), in blocks of ``block_rows`` rows,
+    instead of as Python lists of floats.
+    """
+    from .fixedfmt import join_rows, repr_column
+
+    data = {"format": "finplan-trajectory", "version": 1, "meta": json_safe(tr.meta),
+            "columns": list(COLUMNS + EXTRA), "rows": []}
+    head = json_text(data, separators=(",", ":"))
+    n = len(tr.t_s)
+    if n == 0:
+        yield head.encode("ascii")
+        return
+    assert head.endswith('"rows":[]}')
+    yield head[:-2].encode("ascii")  # up to the open rows list: "rows":[
+    td = time_decimals(tr.t_s, decimals)
+    p, q, nrm = tr.points_mm, tr.quats_wxyz, tr.normals
+    columns = [(tr.t_s, td)] + [(p[:, i], decimals) for i in range(3)] + [(q[:, i], decimals) for i in range(4)]
+    columns += [(tr.feed_mm_s, decimals)] + [(nrm[:, i], decimals) for i in range(3)]
+    columns += [(tr.s_mm, decimals), (tr.accel_mm_s2, decimals), (np.asarray(tr.segment).astype(float), decimals)]
+    for a in range(0, n, block_rows):
+        b = min(a + block_rows, n)
+        text = join_rows([repr_column(v[a:b], d) for v, d in columns], sep=",", end="],[")
+        chunk = text if b < n else text[:-2]  # each row ends "],["; the last one "]"
+        yield b"[" + chunk if a == 0 else chunk
+    yield b"]}"
+
+
 def write_json(tr: "Trajectory", path: "str | os.PathLike[str] | TextIO", decimals: int = 6) -> "Path | None":
-    """Write the trajectory as JSON, atomically; ``path`` may also be an open text stream (e.g. stdout)."""
-    text = json_text(json_data(tr, decimals), separators=(",", ":"))
+    """Write the trajectory as JSON, atomically; ``path`` may also be an open text stream (e.g. stdout).
+
+    The text is :func:`json_data`'s, written by :func:`json_chunks` a block of rows at a time.
+    """
     if is_text_stream(path):
-        path.write(text)
+        for chunk in json_chunks(tr, decimals):
+            path.write(chunk.decode("ascii"))
         return None
-    with atomic_write(path, "w") as fh:
-        fh.write(text)
+    with atomic_write(path, "wb") as fh:
+        for chunk in json_chunks(tr, decimals):
+            fh.write(chunk)
     return Path(path)
 
 

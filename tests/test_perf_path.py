@@ -1,0 +1,143 @@
+"""Issue 12, ``path generate``: the faster writers and start-up keep their output byte for byte.
+
+* the JSON trajectory written a block of rows at a time (``json_chunks``) against the text
+  ``json.dumps`` made of the Python lists before (``json_data``);
+* ``fixedfmt.repr_column`` against ``repr`` of numpy's rounding, value by value;
+* the console script's lazy loading of command modules against the modules that register them.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from finplan.jsonio import json_text
+from finplan.program.fixedfmt import join_rows, repr_column
+from finplan.program.poses import json_chunks, json_data, write_json
+from finplan.trajectory.model import Trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+SURFACES = ROOT / "surfaces"
+
+
+def ref_json(tr: Trajectory, decimals: int = 6) -> bytes:
+    """The JSON as the writer before issue 12's fix wrote it: Python lists through json.dumps."""
+    return json_text(json_data(tr, decimals), separators=(",", ":")).encode("ascii")
+
+
+def awkward_trajectory(n: int, seed: int, dt: float = 0.01) -> Trajectory:
+    """Values that stress the text: exponent-form reprs (< 1e-4), values rounding to +-0, ties, big values."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(np.full(n, dt)) - dt
+    p = rng.normal(0, 100, (n, 3))
+    p[::5, 0] = rng.normal(0, 1e-4, len(p[::5]))  # many below 1e-4: repr writes 1.2e-05
+    p[1::7, 1] = -3e-7  # rounds to -0.0, written 0.0
+    p[2::9, 2] = 0.0078125 * rng.integers(-500, 500, len(p[2::9]))  # exact binary ties
+    p[3::11, 0] = rng.normal(0, 1e8, len(p[3::11]))  # 13 significant digits
+    p[4::13] = np.round(p[4::13], 2)  # trailing zeros
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    feed = np.abs(rng.normal(10, 5, n))
+    feed[::17] = 0.0
+    seg = np.repeat(np.arange(n // 10 + 1), 10)[:n]
+    meta = {"pattern": "random", "corner": "stop", "feed_mm_s": 25.0, "note": "caf\u00e9 \u2713", "nan": float("nan"),
+            "tool": {"diameter_mm": 4.0, "footprint": "flat", "footprint_sigma_mm": 1.0}}
+    return Trajectory.from_arrays(t, p, q, feed, nrm, segment=seg, meta=meta)
+
+
+@pytest.mark.parametrize("d", [1, 3, 6, 9, 15])
+def test_repr_column_is_json_of_numpy_round(d):
+    rng = np.random.default_rng(d)
+    x = np.concatenate([rng.normal(0, 10.0 ** rng.integers(-8, 6, 4000)), [0.0, -0.0, 1e-4, -1e-4, 9.99e-5, 5e-5,
+                                                                         0.5, -0.5, 2.5, 1.0, 123456.0]])
+    x = x[np.abs(x) * 10.0 ** d < 2.0 ** 51]
+    text = join_rows([repr_column(x, d)], sep=",", end="\n").decode().splitlines()
+    assert text == [json.dumps(v) for v in (np.round(x, d) + 0.0).tolist()]
+
+
+def test_repr_column_non_finite_and_huge_go_through_python():
+    x = np.array([1.0, np.nan, -np.inf, 2.5e-5])
+    assert join_rows([repr_column(x, 6)], sep=",", end=";") == b"1.0;null;null;2.5e-05;"
+    big = np.array([1.5, 3e12, -7.25])  # 3e12 * 1e6 is beyond the exact range
+    assert join_rows([repr_column(big, 6)], sep=",", end=";") == b"1.5;3000000000000.0;-7.25;"
+
+
+@pytest.mark.parametrize("seed,dt,block", [(0, 0.01, 8192), (1, 0.001, 7), (2, 1e-7, 64), (3, 0.01, 1)])
+def test_json_same_bytes_as_the_list_writer(tmp_path, seed, dt, block):
+    tr = awkward_trajectory(300 + 41 * seed, seed, dt)
+    assert b"".join(json_chunks(tr, block_rows=block)) == ref_json(tr)
+    out = tmp_path / "t.json"
+    write_json(tr, out)
+    assert out.read_bytes() == ref_json(tr)
+    json.loads(out.read_text())  # strict JSON
+
+
+def test_json_one_row():
+    one = awkward_trajectory(1, 5)
+    assert b"".join(json_chunks(one)) == ref_json(one)
+
+
+def test_json_same_bytes_on_a_plan_and_on_stdout(tmp_path):
+    import io
+
+    from finplan.planning import plan
+    from finplan.recipe import recipe_from_dict
+
+    r = recipe_from_dict({"name": "json", "surface": str(SURFACES / "die.json"), "tool": {"diameter_mm": 4},
+                          "path": {"pattern": "hilbert", "order": 4}, "motion": {"sample_hz": 50}}, ROOT)
+    tr = plan(r).trajectory
+    buf = io.StringIO()
+    write_json(tr, buf)
+    assert buf.getvalue().encode("ascii") == ref_json(tr)
+
+
+# -- start-up: the console script loads the command modules of the command it runs -----------------
+
+def test_modules_of_every_group_are_the_modules_that_register_on_it():
+    import importlib
+
+    import finplan.cli as cli
+    from finplan.cli._apps import root
+
+    assert cli.app is root
+    registered: dict[str, set[str]] = {}
+    for info in root.registered_commands:
+        registered.setdefault(info.name, set()).add(info.callback.__module__.rsplit(".", 1)[1])
+    for group in root.registered_groups:
+        for info in group.typer_instance.registered_commands:
+            registered.setdefault(group.name, set()).add(info.callback.__module__.rsplit(".", 1)[1])
+    assert set(registered) == set(cli.MODULES_OF)
+    for word, modules in registered.items():
+        assert modules == set(cli.MODULES_OF[word]), word
+        order = [m for m in cli._COMMANDS if m in modules]
+        assert list(cli.MODULES_OF[word]) == order, word
+    for name in cli._COMMANDS:
+        importlib.import_module(f"finplan.cli.{name}")
+    assert cli.modules_for(["path", "generate", "r.yaml"]) == ("path", "reach")
+    assert cli.modules_for(["--version"]) == ()
+    assert cli.modules_for(["--version", "--help"]) == cli._COMMANDS
+    assert cli.modules_for([]) == cli._COMMANDS
+    assert cli.modules_for(["pth"]) == cli._COMMANDS
+
+
+def test_console_script_version_loads_no_command_module_and_help_lists_all():
+    code = ("import sys; sys.argv = ['finplan', '--version']\n"
+            "import finplan.cli as c\n"
+            "try:\n    c.main()\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.startswith('finplan.cli.') and not m.startswith('finplan.cli._')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.splitlines() == ["finplan 0.1.0", "[]"]
+    helped = subprocess.run([sys.executable, "-m", "finplan", "--help"], capture_output=True, text=True, timeout=120)
+    assert helped.returncode == 0
+    for word in ("recipe", "surface", "path", "taguchi", "run", "backends", "ident", "tune", "calibrate"):
+        assert f" {word} " in helped.stdout, word
+    one = subprocess.run([sys.executable, "-m", "finplan", "path", "--help"], capture_output=True, text=True,
+                         timeout=120)
+    assert one.returncode == 0 and "generate" in one.stdout and "reach" in one.stdout and "stats" in one.stdout
