@@ -177,8 +177,11 @@ def test_library_atomic_write_never_replaces_a_device(tmp_path):
 
 @pytest.mark.parametrize("args", [("recipe", "schema"), ("recipe", "check", HILBERT), ("backends", "list"),
                                   ("taguchi", "design", FACTORS, "--array", "L18"),
-                                  ("path", "generate", HILBERT, "--format", "json")],
-                         ids=["schema", "check", "backends", "design", "generate-json"])
+                                  ("path", "generate", HILBERT, "--format", "json"), ("path", "generate", HILBERT,
+                                                                                     "-o", "-"),
+                                  ("--version",), ("path", "--help")],
+                         ids=["schema", "check", "backends", "design", "generate-json", "generate-o-dash", "version",
+                              "help"])
 def test_stdout_on_dev_full_gives_one_error_line(tmp_path, args):
     with open("/dev/full", "wb") as full:
         code, _, err = finplan(*args, cwd=tmp_path, stdout=full)

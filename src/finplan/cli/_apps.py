@@ -108,6 +108,15 @@ class FinplanGroup(typer.core.TyperGroup):
         except typer.Abort:
             typer.echo("Error: aborted", err=True)
             code = 1
+        except OSError as exc:  # while parsing, before a command ran: --help or --version on a bad stdout
+            mapped = None if exc.errno == errno.EPIPE else os_error_line(exc)
+            if exc.errno != errno.EPIPE and mapped is None:
+                raise
+            if mapped is not None:
+                typer.echo(f"Error: {mapped[0]}", err=True)
+            code = 0 if mapped is None else mapped[1]
+            if exc.errno == errno.EPIPE or exc.filename == STDOUT_NAME:
+                _detach_stdout()
         finally:
             self._standalone = False
         if not isinstance(code, int) or isinstance(code, bool):  # None: the command finished
