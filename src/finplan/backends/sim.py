@@ -117,14 +117,14 @@ def summary_json(summary: dict[str, float]) -> str:
 
 def trace_csv(trace: dict[str, Any]) -> str:
     """``trace.csv`` text (``t_s`` first, every value as ``%.9g``: the bytes ``numpy.savetxt`` wrote,
-    formatted in one compiled pass by :func:`finplan.csvfmt.format_g_rows`)."""
+    formatted in one compiled pass by :func:`finplan.sim.tracefmt.format_rows`)."""
     import numpy as np
 
-    from ..csvfmt import format_g_rows
+    from ..sim.tracefmt import format_rows
 
     cols = list(trace)
     data = np.column_stack([np.asarray(trace[c], float) for c in cols]) if cols else np.zeros((0, 0))
-    return ",".join(cols) + "\n" + format_g_rows(data, TRACE_PRECISION)
+    return ",".join(cols) + "\n" + format_rows(data, TRACE_PRECISION)
 
 
 def write_run_files(result: RunResult, out_dir: str | Path) -> dict[str, Path]:

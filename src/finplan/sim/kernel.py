@@ -70,10 +70,12 @@ interpolation."""
 
 
 
-# --- the inputs, step by step (compiled without fastmath): the operations of finplan.sim.cell.cell_inputs,
-# the numpy reference, except the sines of the waves, the drift and the tracking error, which are anchored
-# or rotated (anchored_sin, gen_track) instead of one libm call per step: within a few hundred ulp of the
-# reference (tests/test_sim_loop_inputs.py) at about a fifth of the cost ----------------------------------
+# --- the inputs, made a block ahead of the force loop (gen_chunk, compiled without fastmath): the operations
+# of finplan.sim.cell.cell_inputs, the numpy reference, except the sines of the waves, the drift, the tracking
+# error and the vibration, which are anchored or rotated (anchored_sin, gen_track, gen_vib) instead of one
+# libm call per step: within a few hundred ulp of the reference (tests/test_sim_loop_inputs.py).  Made in
+# their own compiled function, a block of GEN_BLOCK steps at a time, in short loops of their own, and read
+# back by the force loop while they are in the cache: the force loop's registers are left to the force loop.
 
 
 def gen_seek(x, xp, j):
@@ -102,44 +104,87 @@ def gen_slope(xp, fv, row, j):
 
 
 #: scratch of the generating mode (gst[...]): the tracking sinusoids' rotation (sin, cos of w dt; sin, cos of
-#: the current phase), then three anchored sines (anchor phase, its sin and cos): the two waves and the drift
+#: the current phase), then three anchored sines (anchor phase, its sin and cos, the anchors moved since the
+#: last exact one): the two waves and the drift
 GS_TRACK_RS, GS_TRACK_RC, GS_TRACK_S, GS_TRACK_C = 0, 16, 32, 48
-GS_WAVE_X, GS_WAVE_Y, GS_DRIFT = 64, 67, 70
-#: the trajectory segment whose slopes (x, y, z, speed) are held at GS_SLOPE..GS_SLOPE+3
-GS_SEG, GS_SLOPE = 73, 74
-N_GST = 78
+GS_WAVE_X, GS_WAVE_Y, GS_DRIFT = 64, 68, 72
+#: the trajectory segment whose slopes (x, y, z, speed) are held at GS_SLOPE..GS_SLOPE+3, and the
+#: quaternions' segment with its slopes at GS_QSLOPE..GS_QSLOPE+3
+GS_SEG, GS_SLOPE = 76, 77
+GS_QSEG, GS_QSLOPE = 81, 82
+#: the vibration: running sum of the instantaneous frequency [Hz], last phase [rad], its sin and cos
+GS_VIB_CS, GS_VIB_PHI, GS_VIB_S, GS_VIB_C = 86, 87, 88, 89
+#: the search index into the trajectory's times (a float holding an integer)
+GS_J = 90
+N_GST = 91
 #: the tracking sinusoids are evaluated exactly every TRACK_ANCHOR steps and rotated in between
-TRACK_ANCHOR = 64
-#: an anchored sine is evaluated exactly when its phase has moved further than this from the anchor [rad]
+TRACK_ANCHOR = 256
+#: the vibration's sine is evaluated exactly every VIB_ANCHOR steps and rotated in between
+VIB_ANCHOR = 64
+#: an anchored sine is evaluated exactly when its phase has moved further than this from the anchor [rad];
+#: a rotation by more than this is replaced by an exact evaluation
 ANCHOR_RAD = 0.25
+#: within this of its anchor an anchored sine takes the short series (to d^7 and d^8: the next terms below
+#: 1e-19); further, the anchor moves to the phase by the long series, at most SOFT_ANCHORS times in a row
+#: before an exact evaluation [rad]
+SHORT_RAD = 1.0 / 32.0
+SOFT_ANCHORS = 8
+#: steps made per call of gen_chunk; the vibration and the payload wait in a ring of 2 GEN_BLOCK steps
+GEN_BLOCK = 256
+RING_MASK = 2 * GEN_BLOCK - 1
 
 
 def gen_init(gst):
-    """Reset the generating mode's scratch (every anchor unset)."""
+    """Reset the generating mode's scratch (every anchor unset, the sums and the search index at 0)."""
     for i in range(gst.shape[0]):
         gst[i] = math.nan
+    gst[GS_VIB_CS] = 0.0
+    gst[GS_J] = 0.0
 
 
-def anchored_sin(a, gst, o):
-    """sin(a) from the last anchor phase A (gst[o], its sin and cos at o+1, o+2) and d = a - A, |d| <= ANCHOR_RAD.
-
-    sin(A + d) = sin A cos d + cos A sin d, with the Taylor series of sin d and cos d to d^11 and d^12 (the
-    next terms below 3e-18 at |d| = 0.25): a few ulp from libm's sin(a), at a fraction of its cost.  A phase
-    further than ANCHOR_RAD from the anchor (or the first call) becomes the new anchor, evaluated exactly.
-    """
-    d = a - gst[o]
-    if not (abs(d) <= ANCHOR_RAD):
-        gst[o] = a
-        s = math.sin(a)
-        gst[o + 1] = s
-        gst[o + 2] = math.cos(a)
-        return s
+def sincos_small(d):
+    """(sin d, cos d) for |d| <= ANCHOR_RAD by their Taylor series to d^11 and d^12 (the next terms below
+    3e-18 at |d| = 0.25): within an ulp or two of libm."""
     d2 = d * d
     sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0 - d2 * (1.0 / 362880.0
                                                                                     - d2 * (1.0 / 39916800.0))))))
     cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0 - d2 * (1.0 / 40320.0 - d2 * (
         1.0 / 3628800.0 - d2 * (1.0 / 479001600.0))))))
-    return gst[o + 1] * cd + gst[o + 2] * sd
+    return sd, cd
+
+
+def anchored_sin(a, gst, o):
+    """sin(a) from the anchor phase A (gst[o], its sin and cos at o+1, o+2) and d = a - A.
+
+    sin(A + d) = sin A cos d + cos A sin d.  Within SHORT_RAD of the anchor, cos d and sin d by their
+    series to d^8 and d^7 (the next terms below 1e-19); within ANCHOR_RAD, by the long series
+    (:func:`sincos_small`), and the anchor moves to a (its sin and cos from the old one: a soft anchor,
+    counted in gst[o+3]); further away, after SOFT_ANCHORS soft anchors in a row, or at the first call,
+    a becomes the anchor evaluated exactly (libm).  A few ulp from libm's sin(a), at a fraction of its cost.
+    """
+    d = a - gst[o]
+    ad = abs(d)
+    if ad <= SHORT_RAD:
+        d2 = d * d
+        sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0))))
+        cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0 - d2 * (1.0 / 40320.0))))
+        return gst[o + 1] * cd + gst[o + 2] * sd
+    if ad <= ANCHOR_RAD and gst[o + 3] < SOFT_ANCHORS:
+        sd, cd = sincos_small(d)
+        s0 = gst[o + 1]
+        c0 = gst[o + 2]
+        s = s0 * cd + c0 * sd
+        gst[o] = a
+        gst[o + 1] = s
+        gst[o + 2] = c0 * cd - s0 * sd
+        gst[o + 3] += 1.0
+        return s
+    gst[o] = a
+    s = math.sin(a)
+    gst[o + 1] = s
+    gst[o + 2] = math.cos(a)
+    gst[o + 3] = 0.0
+    return s
 
 
 def gen_track(k, dt, sines, ntrack, gst):
@@ -180,34 +225,6 @@ def gen_track_run(n, dt, sines, ntrack, gst):
     return out
 
 
-def gen_point(k, dt, G, tr_t, tr_v, sines, ntrack, j, gst):
-    """Step k's planned point (x, y, z) [mm], speed [mm/s] and real-surface error [mm]; the new search index.
-
-    Called for k = 0, 1, 2, ... in turn (the sines carry their state in ``gst``, see :func:`gen_init`).
-    """
-    tt = k * dt + G[G_T0]
-    if tt < G[G_TLO]:
-        tt = G[G_TLO]
-    elif tt > G[G_THI]:
-        tt = G[G_THI]
-    j = gen_seek(tt, tr_t, j)
-    if gst[GS_SEG] != j:
-        gst[GS_SEG] = j
-        for r in range(4):
-            gst[GS_SLOPE + r] = gen_slope(tr_t, tr_v, r, j)
-    x = gen_interp(tt, tr_t, tr_v, 0, j, gst[GS_SLOPE])
-    y = gen_interp(tt, tr_t, tr_v, 1, j, gst[GS_SLOPE + 1])
-    z = gen_interp(tt, tr_t, tr_v, 2, j, gst[GS_SLOPE + 2])
-    sp = gen_interp(tt, tr_t, tr_v, 3, j, gst[GS_SLOPE + 3])
-    two_pi = G[G_TWO_PI]
-    e = (G[G_OFFSET] + G[G_TAN_TILT] * (x - G[G_XC])
-         + G[G_WAVE_HALF] * (anchored_sin(two_pi * x / G[G_LAM] + G[G_PH0], gst, GS_WAVE_X)
-                             + anchored_sin(two_pi * y / G[G_LAM] + G[G_PH1], gst, GS_WAVE_Y)))
-    if ntrack > 0:
-        e = e + gen_track(k, dt, sines, ntrack, gst) * G[G_TRACK_C]
-    return x, y, z, sp, e, j
-
-
 def gen_rate(k, n, prev, cur, nxt, dt):
     """numpy.gradient at step k of a signal sampled every dt (one-sided at the ends)."""
     if k == 0:
@@ -235,25 +252,67 @@ def gen_dir(k, n, px, py, cx, cy, nx, ny, null, tiny):
     return 1.0, 0.0, 0
 
 
-def gen_vib(k, dt, G, cs, gst):
-    """Vibration force [N] at step k and the running sum of its instantaneous frequency."""
-    t = k * dt
-    f_inst = G[G_VIB_F] + G[G_VIB_DRIFT] * anchored_sin(G[G_TWO_PI] * t / G[G_VIB_PERIOD], gst, GS_DRIFT)
-    cs = cs + f_inst
-    return G[G_VIB_AMP] * math.sin(G[G_TWO_PI] * cs * dt + G[G_VIB_PH]), cs
+def gen_vib(k0, k1, dt, G, gst, ring):
+    """Vibration force [N] of steps k0..k1-1 into ring[0, k & RING_MASK] (called for consecutive chunks
+    from k0 = 0): A sin(2 pi dt sum f_inst + phi), f_inst = f + drift sin(2 pi t / period).
+
+    The drift's sine is rotated by (sin, cos of 2 pi dt / period), exact every VIB_ANCHOR steps.  The phase
+    is then the reference's sum; its sine is rotated from the previous step's by the phase's change (the
+    difference of two floats of the same binade: exact), with libm every VIB_ANCHOR steps and after a
+    change larger than ANCHOR_RAD: within about 3 VIB_ANCHOR ulp of the amplitude.  The state (the sum,
+    the last phase and the two rotations) is kept in locals over the chunk and in gst between chunks.
+    """
+    two_pi = G[G_TWO_PI]
+    f0 = G[G_VIB_F]
+    drift = G[G_VIB_DRIFT]
+    period = G[G_VIB_PERIOD]
+    ph = G[G_VIB_PH]
+    amp = G[G_VIB_AMP]
+    cs = gst[GS_VIB_CS]
+    prev = gst[GS_VIB_PHI]
+    s = gst[GS_VIB_S]
+    c = gst[GS_VIB_C]
+    ds = gst[GS_DRIFT]
+    dc = gst[GS_DRIFT + 1]
+    rs = math.sin(two_pi * dt / period)
+    rc = math.cos(two_pi * dt / period)
+    for k in range(k0, k1):
+        if k % VIB_ANCHOR == 0:
+            a = two_pi * (k * dt) / period
+            ds = math.sin(a)
+            dc = math.cos(a)
+        else:
+            ds, dc = ds * rc + dc * rs, dc * rc - ds * rs
+        cs = cs + (f0 + drift * ds)
+        phi = two_pi * cs * dt + ph
+        d = phi - prev
+        prev = phi
+        if k % VIB_ANCHOR == 0 or not (abs(d) <= ANCHOR_RAD):
+            s = math.sin(phi)
+            c = math.cos(phi)
+        else:
+            sd, cd = sincos_small(d)
+            s, c = s * cd + c * sd, c * cd - s * sd
+        ring[0, k & RING_MASK] = amp * s
+    gst[GS_VIB_CS] = cs
+    gst[GS_VIB_PHI] = prev
+    gst[GS_VIB_S] = s
+    gst[GS_VIB_C] = c
+    gst[GS_DRIFT] = ds
+    gst[GS_DRIFT + 1] = dc
 
 
-def gen_payload(k, dt, G, tr_t, tr_q, mode, j):
-    """Payload weight along the tool axis [N] at step k (or what is left of it once compensated)."""
-    tt = k * dt + G[G_T0]
-    if tt < G[G_TLO]:
-        tt = G[G_TLO]
-    elif tt > G[G_THI]:
-        tt = G[G_THI]
-    w = gen_interp(tt, tr_t, tr_q, 0, j, gen_slope(tr_t, tr_q, 0, j))
-    a = gen_interp(tt, tr_t, tr_q, 1, j, gen_slope(tr_t, tr_q, 1, j))
-    b = gen_interp(tt, tr_t, tr_q, 2, j, gen_slope(tr_t, tr_q, 2, j))
-    c = gen_interp(tt, tr_t, tr_q, 3, j, gen_slope(tr_t, tr_q, 3, j))
+def gen_payload(tt, G, tr_t, tr_q, mode, j, gst):
+    """Payload weight along the tool axis [N] at trajectory time tt (segment j), or what is left of it
+    once compensated; the segment's quaternion slopes are kept in gst."""
+    if gst[GS_QSEG] != j:
+        gst[GS_QSEG] = j
+        for r in range(4):
+            gst[GS_QSLOPE + r] = gen_slope(tr_t, tr_q, r, j)
+    w = gen_interp(tt, tr_t, tr_q, 0, j, gst[GS_QSLOPE])
+    a = gen_interp(tt, tr_t, tr_q, 1, j, gst[GS_QSLOPE + 1])
+    b = gen_interp(tt, tr_t, tr_q, 2, j, gst[GS_QSLOPE + 2])
+    c = gen_interp(tt, tr_t, tr_q, 3, j, gst[GS_QSLOPE + 3])
     nrm = math.sqrt(((w * w + a * a) + b * b) + c * c)
     a = a / nrm
     b = b / nrm
@@ -261,6 +320,56 @@ def gen_payload(k, dt, G, tr_t, tr_q, mode, j):
     if mode == 2:
         return weight * G[G_PAYLOAD_C]
     return weight
+
+
+def gen_chunk(k0, k1, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
+    """Make the inputs of steps k0..k1-1 (called for consecutive chunks from k0 = 0).
+
+    Writes the planned point, speed and real-surface error to out[O_X, O_Y, O_ZP, O_SPEED, O_ERR][k] and
+    the vibration and payload forces [N] to ring[0 and 1, k & RING_MASK]; the state (search index, anchors,
+    rotations, the vibration's sum) is carried in ``gst`` (:func:`gen_init`).
+    """
+    t0 = G[G_T0]
+    tlo = G[G_TLO]
+    thi = G[G_THI]
+    two_pi = G[G_TWO_PI]
+    pay_mode = gi[GI_PAYLOAD]
+    j = int(gst[GS_J])
+    for k in range(k0, k1):
+        tt = k * dt + t0
+        if tt < tlo:
+            tt = tlo
+        elif tt > thi:
+            tt = thi
+        j = gen_seek(tt, tr_t, j)
+        if gst[GS_SEG] != j:
+            gst[GS_SEG] = j
+            for r in range(4):
+                gst[GS_SLOPE + r] = gen_slope(tr_t, tr_v, r, j)
+        x = gen_interp(tt, tr_t, tr_v, 0, j, gst[GS_SLOPE])
+        y = gen_interp(tt, tr_t, tr_v, 1, j, gst[GS_SLOPE + 1])
+        out[O_X, k] = x
+        out[O_Y, k] = y
+        out[O_ZP, k] = gen_interp(tt, tr_t, tr_v, 2, j, gst[GS_SLOPE + 2])
+        out[O_SPEED, k] = gen_interp(tt, tr_t, tr_v, 3, j, gst[GS_SLOPE + 3])
+        out[O_ERR, k] = (G[G_OFFSET] + G[G_TAN_TILT] * (x - G[G_XC])
+                         + G[G_WAVE_HALF] * (anchored_sin(two_pi * x / G[G_LAM] + G[G_PH0], gst, GS_WAVE_X)
+                                             + anchored_sin(two_pi * y / G[G_LAM] + G[G_PH1], gst, GS_WAVE_Y)))
+        if pay_mode > 0:
+            ring[1, k & RING_MASK] = gen_payload(tt, G, tr_t, tr_q, pay_mode, j, gst)
+        else:
+            ring[1, k & RING_MASK] = 0.0
+    gst[GS_J] = j
+    ntrack = gi[GI_NTRACK]
+    if ntrack > 0:
+        c = G[G_TRACK_C]
+        for k in range(k0, k1):
+            out[O_ERR, k] = out[O_ERR, k] + gen_track(k, dt, sines, ntrack, gst) * c
+    if gi[GI_VIB] == 1:
+        gen_vib(k0, k1, dt, G, gst, ring)
+    else:
+        for k in range(k0, k1):
+            ring[0, k & RING_MASK] = 0.0
 
 
 def _loop(icfg, P, f_cmd, err_mm, errdot_mm_s, vib_n, noise_n, payload_n, out, status):
@@ -382,61 +491,41 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
     sens_c = 0
     loop_c = 1
     div_c = 32
-    # generating mode: the inputs of the previous, this and the next step
-    ntrack = gi[GI_NTRACK]
-    vib_on = gi[GI_VIB]
-    pay_mode = gi[GI_PAYLOAD]
+    # generating mode: gen_chunk makes the inputs GEN_BLOCK steps at a time, always at least one step ahead
+    # (the rate and the direction need the next step), into out's rows and the ring; read back here
     null = G[G_NULL]
     tiny = G[G_TINY]
     gi[GI_FIRST_MOVE] = -1
-    jt = 0
-    cs = 0.0
-    pr_x = 0.0
-    pr_y = 0.0
-    pr_e = 0.0
-    cu_x = 0.0
-    cu_y = 0.0
-    cu_z = 0.0
-    cu_sp = 0.0
-    cu_e = 0.0
     gst = np.empty(N_GST)
     gen_init(gst)
-    if gen == 1:
-        cu_x, cu_y, cu_z, cu_sp, cu_e, jt = gen_point(0, dt, G, tr_t, tr_v, sines, ntrack, jt, gst)
-    nx_x, nx_y, nx_z, nx_sp, nx_e = cu_x, cu_y, cu_z, cu_sp, cu_e
+    ring = np.zeros((2, 2 * GEN_BLOCK))
+    gen_to = 0
     last_dx = 1.0
     last_dy = 0.0
 
     for k in range(n):
         if gen == 1:
-            j_here = jt
-            if k + 1 < n:
-                nx_x, nx_y, nx_z, nx_sp, nx_e, jt = gen_point(k + 1, dt, G, tr_t, tr_v, sines, ntrack, jt, gst)
-            err_k = cu_e
-            errdot_k = gen_rate(k, n, pr_e, cu_e, nx_e, dt)
-            ddx, ddy, moving = gen_dir(k, n, pr_x, pr_y, cu_x, cu_y, nx_x, nx_y, null, tiny)
+            if k + 1 >= gen_to and gen_to < n:
+                k_end = gen_to + GEN_BLOCK
+                if k_end > n:
+                    k_end = n
+                gen_chunk(gen_to, k_end, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring)
+                gen_to = k_end
+            kp = k - 1 if k > 0 else 0
+            kn = k + 1 if k + 1 < n else k
+            err_k = out[O_ERR, k]
+            errdot_k = gen_rate(k, n, out[O_ERR, kp], err_k, out[O_ERR, kn], dt)
+            ddx, ddy, moving = gen_dir(k, n, out[O_X, kp], out[O_Y, kp], out[O_X, k], out[O_Y, k],
+                                       out[O_X, kn], out[O_Y, kn], null, tiny)
             if moving == 1:
                 if gi[GI_FIRST_MOVE] < 0:
                     gi[GI_FIRST_MOVE] = k
                 last_dx = ddx
                 last_dy = ddy
-            out[O_X, k] = cu_x
-            out[O_Y, k] = cu_y
-            out[O_ZP, k] = cu_z
-            out[O_SPEED, k] = cu_sp
             out[O_DIRX, k] = last_dx
             out[O_DIRY, k] = last_dy
-            out[O_ERR, k] = cu_e
-            if vib_on == 1:
-                vib_k, cs = gen_vib(k, dt, G, cs, gst)
-            else:
-                vib_k = 0.0
-            if pay_mode > 0:
-                pay_k = gen_payload(k, dt, G, tr_t, tr_q, pay_mode, j_here)
-            else:
-                pay_k = 0.0
-            pr_x, pr_y, pr_e = cu_x, cu_y, cu_e
-            cu_x, cu_y, cu_z, cu_sp, cu_e = nx_x, nx_y, nx_z, nx_sp, nx_e
+            vib_k = ring[0, k & RING_MASK]
+            pay_k = ring[1, k & RING_MASK]
         else:
             err_k = err_mm[k]
             errdot_k = errdot_mm_s[k]
@@ -817,12 +906,12 @@ _PURE = {
 }
 
 
-#: the input makers, compiled without fastmath and inlined (the numpy reference's operations, except the
-#: anchored and rotated sines)
+#: the input makers, compiled without fastmath and inlined into gen_chunk (the numpy reference's operations,
+#: except the anchored and rotated sines); gen_rate and gen_dir are inlined into the force loop
 _GEN = {"gen_seek": gen_seek, "gen_interp": gen_interp, "gen_slope": gen_slope, "gen_init": gen_init,
-        "anchored_sin": anchored_sin, "gen_track": gen_track, "gen_track_run": gen_track_run,
-        "gen_point": gen_point, "gen_rate": gen_rate,
-        "gen_dir": gen_dir, "gen_vib": gen_vib, "gen_payload": gen_payload}
+        "sincos_small": sincos_small, "anchored_sin": anchored_sin, "gen_track": gen_track,
+        "gen_track_run": gen_track_run, "gen_rate": gen_rate, "gen_dir": gen_dir, "gen_vib": gen_vib,
+        "gen_payload": gen_payload}
 
 
 def _pure_python_loops():
@@ -836,12 +925,14 @@ def _pure_python_loops():
     g["_td"] = types.FunctionType(_td.__code__, g)
     g["td_step"] = g["_td"]
     g["admittance_step"] = _c.admittance_step
+    g["gen_chunk"] = types.FunctionType(_gen_chunk.__code__, g)
     g["gen_loop"] = types.FunctionType(_gen_loop.__code__, g)
     return types.FunctionType(_loop.__code__, g), g["gen_loop"]
 
 
 globals().update(_PURE)
 admittance_step = _c.admittance_step
+_gen_chunk = gen_chunk
 gen_loop = _gen_loop
 HAVE_NUMBA = False
 try:  # pragma: no branch
@@ -864,6 +955,8 @@ if HAVE_NUMBA:
     _jit_exact = _nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
     for _name, _fn in _GEN.items():
         globals()[_name] = _jit_exact(_fn)
+    # its own function (not inlined): its short loops compiled apart from the force loop's
+    gen_chunk = _nb.njit(cache=True, nogil=True, error_model="numpy")(_gen_chunk)
     gen_loop = _jit(_gen_loop)
     step_loop = _jit(_loop)
 else:  # pragma: no cover

@@ -1,0 +1,237 @@
+"""The trace writer: rows of ``%.<p>g`` values, the bytes of ``numpy.savetxt``, in one compiled pass.
+
+:func:`format_rows` writes each value straight into the output buffer (no
+per-value scratch and no second pass to join them), making the ``p``
+significant digits two at a time from a table of the hundred digit pairs.
+How the digits are made exact is :mod:`finplan.csvfmt`'s: a value is scaled
+to [10^(p-1), 10^p) by one correctly rounded multiplication or division by an
+exact power of ten (|k| <= 22) and rounded to an integer; a value whose scaled
+fraction lies within :data:`finplan.csvfmt.TIE_BAND` of one half (a possible
+rounding tie), or that needs |k| > 22, is left out by the compiled pass, which
+records where it belongs, and formatted by Python's ``%`` (the reference).
+Every byte equals ``numpy.savetxt(fmt="%.<p>g")``'s (tested against it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..csvfmt import TIE_BAND
+from ..csvfmt import format_g_rows as _reference_rows
+
+__all__ = ["format_rows", "HAVE_NUMBA", "MAX_BYTES"]
+
+#: the most bytes one value takes: sign, up to 9 digits, '.', leading zeros of 1e-4, 'e-308' fit in 24
+MAX_BYTES = 24
+
+
+def _pairs() -> np.ndarray:
+    """The 100 two-digit pairs '00'..'99' as (100, 2) ASCII codes."""
+    p = np.empty((100, 2), dtype=np.uint8)
+    for i in range(100):
+        p[i, 0] = 48 + i // 10
+        p[i, 1] = 48 + i % 10
+    return p
+
+
+_PAIRS = _pairs()
+
+
+def _digits(m, nd, pairs, digs):
+    """The ``nd`` decimal digits of ``m`` (0 <= m < 10^nd, leading zeros kept) into digs[0:nd]."""
+    pos = nd
+    if nd > 4:  # the last four digits apart: two short chains of divisions instead of one long one
+        hi = m // 10000
+        lo = m - hi * 10000
+        a = lo // 100
+        b = lo - a * 100
+        digs[pos - 2] = pairs[b, 0]
+        digs[pos - 1] = pairs[b, 1]
+        digs[pos - 4] = pairs[a, 0]
+        digs[pos - 3] = pairs[a, 1]
+        pos -= 4
+        m = hi
+    while pos >= 2:
+        q = m // 100
+        r = m - q * 100
+        digs[pos - 2] = pairs[r, 0]
+        digs[pos - 1] = pairs[r, 1]
+        pos -= 2
+        m = q
+    if pos == 1:
+        digs[0] = 48 + m
+
+
+def _format_rows(data, bits, precision, delim, newline, pairs, out, tie_idx, tie_pos):
+    """Format ``data`` (n, m) into ``out``; returns (bytes used, number of values left to Python).
+
+    ``bits`` is ``data`` viewed as uint64 (the binary exponent read from it, not by frexp).
+
+    A value left out (a possible rounding tie, or a scale beyond 10^22) takes no bytes; its flat index and
+    the output position where its text belongs are recorded in tie_idx, tie_pos.
+    """
+    p10 = np.empty(23)
+    p10[0] = 1.0
+    for q in range(1, 23):
+        p10[q] = p10[q - 1] * 10.0
+    lo = p10[precision - 1]
+    hi = p10[precision]
+    digs = np.empty(24, dtype=np.uint8)
+    n, ncol = data.shape
+    pos = 0
+    nt = 0
+    for i in range(n):
+        for jc in range(ncol):
+            x = data[i, jc]
+            if x != x:
+                out[pos] = 110
+                out[pos + 1] = 97
+                out[pos + 2] = 110          # nan
+                pos += 3
+            else:
+                neg = math.copysign(1.0, x) < 0.0
+                a = -x if neg else x
+                if neg:
+                    out[pos] = 45
+                    pos += 1
+                if a == math.inf:
+                    out[pos] = 105
+                    out[pos + 1] = 110
+                    out[pos + 2] = 102      # inf
+                    pos += 3
+                elif a == 0.0:
+                    out[pos] = 48
+                    pos += 1
+                else:
+                    # decimal exponent from the binary one (within one; corrected below)
+                    e = int(math.floor((int((bits[i, jc] >> 52) & 2047) - 1023) * 0.30102999566398120))
+                    m = 0
+                    ok = False
+                    for _ in range(5):
+                        k = precision - 1 - e
+                        if 0 <= k <= 22:
+                            sc = a * p10[k]
+                        elif -22 <= k < 0:
+                            sc = a / p10[-k]
+                        else:
+                            break
+                        fl = np.floor(sc)
+                        fr = sc - fl
+                        if abs(fr - 0.5) < TIE_BAND:
+                            break
+                        mm = fl + 1.0 if fr > 0.5 else fl
+                        if mm >= hi:
+                            e += 1
+                        elif mm < lo:
+                            e -= 1
+                        else:
+                            m = int(mm)
+                            ok = True
+                            break
+                    if not ok:
+                        if neg:
+                            pos -= 1        # Python writes the sign too
+                        tie_idx[nt] = i * ncol + jc
+                        tie_pos[nt] = pos
+                        nt += 1
+                    else:
+                        _digits(m, precision, pairs, digs)
+                        nd = precision
+                        while nd > 1 and digs[nd - 1] == 48:
+                            nd -= 1
+                        if -4 <= e < precision:  # fixed notation
+                            if e < 0:
+                                out[pos] = 48
+                                out[pos + 1] = 46
+                                pos += 2
+                                for _ in range(-e - 1):
+                                    out[pos] = 48
+                                    pos += 1
+                                for q in range(nd):
+                                    out[pos + q] = digs[q]
+                                pos += nd
+                            else:
+                                for q in range(e + 1):
+                                    out[pos + q] = digs[q]
+                                pos += e + 1
+                                if nd > e + 1:
+                                    out[pos] = 46
+                                    pos += 1
+                                    for q in range(e + 1, nd):
+                                        out[pos] = digs[q]
+                                        pos += 1
+                        else:  # exponent notation: d.ddd e+XX
+                            out[pos] = digs[0]
+                            pos += 1
+                            if nd > 1:
+                                out[pos] = 46
+                                pos += 1
+                                for q in range(1, nd):
+                                    out[pos] = digs[q]
+                                    pos += 1
+                            out[pos] = 101
+                            out[pos + 1] = 45 if e < 0 else 43
+                            pos += 2
+                            ae = -e if e < 0 else e
+                            if ae >= 100:
+                                out[pos] = 48 + ae // 100
+                                pos += 1
+                            out[pos] = 48 + (ae // 10) % 10
+                            out[pos + 1] = 48 + ae % 10
+                            pos += 2
+            out[pos] = newline if jc == ncol - 1 else delim
+            pos += 1
+    return pos, nt
+
+
+HAVE_NUMBA = False
+try:
+    from numba import njit as _njit
+
+    _digits = _njit(cache=True, nogil=True, inline="always")(_digits)
+    _format_rows = _njit(cache=True, nogil=True)(_format_rows)
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - optional dependency (finplan[sim])
+    pass
+
+
+def format_rows(data: np.ndarray, precision: int = 9, delimiter: str = ",", newline: str = "\n") -> str:
+    """Rows of ``data`` as text, each value as ``%.<precision>g``: the bytes of ``numpy.savetxt``.
+
+    Parameters
+    ----------
+    data : (n, m) float - the table (one row per line).
+    precision : significant digits (1..17; above 9, or without numba, :func:`finplan.csvfmt.format_g_rows`).
+    delimiter, newline : one ASCII character each for the compiled pass (else the same fallback).
+
+    Returns
+    -------
+    str - ``n`` lines of ``m`` values, each line ended by ``newline`` (empty for n = 0).
+    """
+    a = np.ascontiguousarray(np.asarray(data, dtype=np.float64))
+    if a.ndim != 2:
+        raise ValueError(f"format_rows: needs a 2-D array, got shape {a.shape}")
+    n, m = a.shape
+    simple = len(delimiter) == 1 and len(newline) == 1 and delimiter.isascii() and newline.isascii()
+    if n == 0 or m == 0 or not (HAVE_NUMBA and simple and 1 <= precision <= 9):
+        return _reference_rows(a, precision, delimiter, newline)
+    out = np.empty(a.size * (MAX_BYTES + 1), dtype=np.uint8)   # pages are touched only as far as written
+    tie_idx = np.empty(a.size, dtype=np.int64)
+    tie_pos = np.empty(a.size, dtype=np.int64)
+    used, nt = _format_rows(a, a.view(np.uint64), precision, ord(delimiter), ord(newline), _PAIRS, out, tie_idx, tie_pos)
+    body = memoryview(out)[:used]
+    if nt == 0:
+        return str(body, "ascii")
+    # the values left out, formatted by Python's % where they belong
+    flat = a.ravel()
+    parts = []
+    start = 0
+    for q in range(nt):
+        p = int(tie_pos[q])
+        parts.append(body[start:p])
+        parts.append((f"%.{precision}g" % float(flat[tie_idx[q]])).encode("ascii"))
+        start = p
+    parts.append(body[start:])
+    return b"".join(parts).decode("ascii")
