@@ -16,6 +16,8 @@ import numpy as np
 
 from .._types import FloatArray
 from ..errors import SurfaceError
+from ..tolerances import TOL
+from .base import MAX_COORD_MM
 from .nurbs import NurbsSurface
 
 _CLAMPED_1 = [0.0, 0.0, 1.0, 1.0]
@@ -31,7 +33,7 @@ def _arc(half_angle_rad: float) -> tuple[FloatArray, FloatArray]:
 
 def plane(size_mm: tuple[float, float] = (100.0, 100.0), *, source: str = "plane") -> NurbsSurface:
     """A flat plate ``size_mm[0]`` x ``size_mm[1]`` in the xy plane, centred at the origin, normal +z."""
-    sx, sy = _positive(size_mm, "size_mm")
+    sx, sy = _positive(size_mm, f"{source}: size_mm")
     xs, ys = np.array([-sx / 2, sx / 2]), np.array([-sy / 2, sy / 2])
     net = np.array([[[x, y, 0.0] for y in ys] for x in xs])
     return NurbsSurface(1, 1, _CLAMPED_1, _CLAMPED_1, net, None, source=source, flip_normals=False)
@@ -42,9 +44,9 @@ def cylinder(radius_mm: float, length_mm: float, width_mm: float, *, source: str
 
     The top line (y = 0) lies at z = 0; the outward normal points away from the axis.
     """
-    (r,) = _positive((radius_mm,), "radius_mm")
-    (length,) = _positive((length_mm,), "length_mm")
-    (width,) = _positive((width_mm,), "width_mm")
+    (r,) = _positive((radius_mm,), f"{source}: radius_mm")
+    (length,) = _positive((length_mm,), f"{source}: length_mm")
+    (width,) = _positive((width_mm,), f"{source}: width_mm")
     a = width / (2.0 * r)
     if a >= math.radians(89.0):
         raise SurfaceError(f"{source}: width_mm: the arc {width:g} mm spans {math.degrees(2 * a):.1f} deg "
@@ -64,7 +66,7 @@ def sphere_cap(radius_mm: float, half_angle_deg: float, *, source: str = "sphere
     ``r_i`` from the axis take the arc's control points scaled by ``r_i`` and
     weights ``w_i w_j``.  The apex is at the origin, the centre at (0, 0, -radius).
     """
-    (r,) = _positive((radius_mm,), "radius_mm")
+    (r,) = _positive((radius_mm,), f"{source}: radius_mm")
     if not 0.0 < half_angle_deg < 60.0:
         raise SurfaceError(f"{source}: half_angle_deg: must be in (0, 60), got {half_angle_deg:g}")
     q, wq = _arc(math.radians(half_angle_deg))
@@ -81,9 +83,12 @@ def sphere_cap(radius_mm: float, half_angle_deg: float, *, source: str = "sphere
 def saddle(size_mm: tuple[float, float] = (120.0, 120.0), height_mm: float = 10.0, *,
            source: str = "saddle") -> NurbsSurface:
     """The hyperbolic paraboloid z = h ((2x/sx)^2 - (2y/sy)^2) over a centred sx x sy box, as a biquadratic Bezier patch."""
-    sx, sy = _positive(size_mm, "size_mm")
+    sx, sy = _positive(size_mm, f"{source}: size_mm")
     if not math.isfinite(height_mm):
         raise SurfaceError(f"{source}: height_mm: must be finite, got {height_mm}")
+    if abs(height_mm) > MAX_COORD_MM / 2:  # the net's corners lie at +-2 h
+        raise SurfaceError(f"{source}: height_mm: {height_mm:g} mm puts the surface beyond +-{MAX_COORD_MM:,.0f} mm "
+                           "(the largest a surface may have)")
     xs, ys = sx * np.array([-0.5, 0.0, 0.5]), sy * np.array([-0.5, 0.0, 0.5])
     b = np.array([1.0, -1.0, 1.0])  # Bernstein coefficients of (2t - 1)^2
     net = np.array([[[xs[i], ys[j], height_mm * (b[i] - b[j])] for j in range(3)] for i in range(3)])
@@ -91,10 +96,16 @@ def saddle(size_mm: tuple[float, float] = (120.0, 120.0), height_mm: float = 10.
 
 
 def _positive(values, name: str) -> tuple[float, ...]:
+    """Lengths [mm] checked: finite, at least ``TOL.length_mm`` and at most :data:`MAX_COORD_MM`."""
     out = tuple(float(v) for v in values)
     for v in out:
         if not (math.isfinite(v) and v > 0):
             raise SurfaceError(f"{name}: must be > 0, got {v:g}")
+        if v < TOL.length_mm:
+            raise SurfaceError(f"{name}: {v:g} mm is below the length tolerance {TOL.length_mm:g} mm "
+                               "(a surface of no size)")
+        if v > MAX_COORD_MM:
+            raise SurfaceError(f"{name}: {v:g} mm is beyond the {MAX_COORD_MM:,.0f} mm a surface may span")
     return out
 
 

@@ -23,6 +23,10 @@ import numpy as np
 
 from .._types import BoolArray, FloatArray, IntArray
 
+#: largest coordinate a surface may have, |x|, |y|, |z| [mm] (1,000 km): far beyond any machine, and far
+#: enough below the float range that squares, cross products and areas of the surface stay finite
+MAX_COORD_MM = 1e9
+
 
 @dataclass(frozen=True)
 class SurfaceSample:

@@ -19,7 +19,14 @@ import numpy as np
 from .._types import FloatArray
 from ..errors import SurfaceError
 from ..tolerances import TOL
-from .base import Surface, SurfaceSample
+from .base import MAX_COORD_MM, Surface, SurfaceSample
+
+#: largest ratio of a net's largest weight to its smallest [-]: a rational surface is unchanged by scaling
+#: all its weights, and CAD weights lie within a few decades of each other; beyond this the homogeneous
+#: sums under- and overflow
+MAX_WEIGHT_RATIO = 1e12
+#: parameters (per direction) of the grid a new surface is checked on for a degenerate normal
+CHECK_GRID = 9
 
 
 def validate_net(degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, ctrl: Any, weights: Any,
@@ -40,6 +47,10 @@ def validate_net(degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, ctrl:
     if not np.all(np.isfinite(net)):
         i, j, _ = np.argwhere(~np.isfinite(net))[0]
         raise SurfaceError(f"{where}: control point [{i}][{j}]: coordinates must be finite, got {net[i, j].tolist()}")
+    if np.any(np.abs(net) > MAX_COORD_MM):
+        i, j, _ = np.argwhere(np.abs(net) > MAX_COORD_MM)[0]
+        raise SurfaceError(f"{where}: control point [{i}][{j}]: coordinates beyond +-{MAX_COORD_MM:,.0f} mm "
+                           f"(the largest a surface may have), got {net[i, j].tolist()}")
     if weights is None:
         w = np.ones((nu, nv))
     else:
@@ -54,6 +65,10 @@ def validate_net(degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, ctrl:
         if bad.any():
             i, j = np.argwhere(bad)[0]
             raise SurfaceError(f"{where}: weights[{i}][{j}]: must be > 0 and finite, got {w[i, j]}")
+        decades = float(np.log10(w.max()) - np.log10(w.min()))  # in logs: the ratio itself may overflow
+        if decades > np.log10(MAX_WEIGHT_RATIO):
+            raise SurfaceError(f"{where}: weights: the largest ({w.max():g}) is 1e{decades:.0f} times the smallest "
+                               f"({w.min():g}), more than the 1e{np.log10(MAX_WEIGHT_RATIO):.0f} a net may span")
     kv = []
     for name, knots, n, p in (("knots_u", knots_u, nu, degree_u), ("knots_v", knots_v, nv, degree_v)):
         try:
@@ -83,6 +98,13 @@ def validate_net(degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, ctrl:
                                    f"more than degree + 1 = {p + 1}")
         kv.append(k)
     return kv[0], kv[1], net, w
+
+
+def _parallel(su: FloatArray, sv: FloatArray, norm: FloatArray) -> Any:
+    """(...) bool: where ``S_u`` and ``S_v`` (..., 3) give no normal: ``|S_u x S_v|`` (``norm``) zero, or
+    at most ``TOL.angle_rad`` (the sine of their angle) times ``|S_u| |S_v|`` (parallel)."""
+    scale = np.linalg.norm(su, axis=-1) * np.linalg.norm(sv, axis=-1)
+    return ~(norm > TOL.angle_rad * scale) | ~(norm > 0)
 
 
 class NurbsSurface(Surface):
@@ -115,7 +137,12 @@ class NurbsSurface(Surface):
         nu, nv = net.shape[:2]
         self._dom_u = (ku[self.degree_u], ku[nu])
         self._dom_v = (kv[self.degree_v], kv[nv])
-        homog = np.concatenate([net * w[..., None], w[..., None]], axis=2)
+        if np.ptp(net, axis=(0, 1)).max() < TOL.length_mm:
+            raise SurfaceError(f"{source or 'surface'}: surface is degenerate (zero area: all control points "
+                               f"lie within {TOL.length_mm:g} mm of one point) at u=0, v=0")
+        # the surface is unchanged by scaling every weight; a power of two keeps each value's bits
+        ws = w if 2.0 ** -64 <= w.max() <= 2.0 ** 64 else np.ldexp(w, -int(np.frexp(w.max())[1]))
+        homog = np.concatenate([net * ws[..., None], ws[..., None]], axis=2)
         self._spline = NdBSpline((ku, kv), homog, (self.degree_u, self.degree_v), extrapolate=False)
         self._sign = 1.0
         if flip_normals is None:
@@ -125,6 +152,8 @@ class NurbsSurface(Surface):
             self._sign = -1.0
         self._bounds: FloatArray | None = None
         self._area: float | None = None
+        g = np.linspace(0.0, 1.0, CHECK_GRID)
+        self.evaluate(*np.meshgrid(g, g, indexing="ij"))  # a degenerate net (collinear points) is refused here
 
     # -- evaluation ------------------------------------------------------------------
 
@@ -154,28 +183,57 @@ class NurbsSurface(Surface):
         hu = self._spline(xi, nu=(1, 0))
         hv = self._spline(xi, nu=(0, 1))
         w = h[:, 3:4]
-        s = h[:, :3] / w
-        # quotient rule on the homogeneous form: S_u = (A_u - w_u S) / w
-        su = (hu[:, :3] - hu[:, 3:4] * s) / w * (self._dom_u[1] - self._dom_u[0])
-        sv = (hv[:, :3] - hv[:, 3:4] * s) / w * (self._dom_v[1] - self._dom_v[0])
+        with np.errstate(all="ignore"):  # a value out of range is caught below, not warned about
+            s = h[:, :3] / w
+            # quotient rule on the homogeneous form: S_u = (A_u - w_u S) / w
+            su = (hu[:, :3] - hu[:, 3:4] * s) / w * (self._dom_u[1] - self._dom_u[0])
+            sv = (hv[:, :3] - hv[:, 3:4] * s) / w * (self._dom_v[1] - self._dom_v[0])
+        ok = np.isfinite(s).all(axis=1) & np.isfinite(su).all(axis=1) & np.isfinite(sv).all(axis=1)
+        if not ok.all():
+            k = int(np.argmin(ok))
+            uk, vk = self._unit_params(xi[k])
+            raise SurfaceError(f"{self.source or 'surface'}: the surface or its derivatives overflow at "
+                               f"u={uk:.6g}, v={vk:.6g} (knots or weights out of range)")
         return s.reshape(shape + (3,)), su.reshape(shape + (3,)), sv.reshape(shape + (3,))
+
+    def _unit_params(self, xi: FloatArray) -> tuple[float, float]:
+        """Knot-domain parameters (2,) back to the normalised (u, v) in [0, 1]."""
+        return (float((xi[0] - self._dom_u[0]) / (self._dom_u[1] - self._dom_u[0])),
+                float((xi[1] - self._dom_v[0]) / (self._dom_v[1] - self._dom_v[0])))
 
     def _raw_normal(self, u: FloatArray, v: FloatArray) -> FloatArray:
         _, su, sv = self.derivatives(u, v)
         return np.cross(su, sv)
 
     def evaluate(self, u: Any, v: Any) -> SurfaceSample:
+        """Points and outward unit normals; raise :class:`SurfaceError` where the normal is undefined.
+
+        Where ``S_u x S_v`` vanishes (a collapsed edge, a pole) the normal is taken a hair
+        (``TOL.normal_nudge_param``) towards the middle of the surface; where it vanishes
+        there too (``S_u`` and ``S_v`` parallel or zero: collinear or coincident control
+        points) the surface is degenerate and no normal exists.
+        """
         pts, su, sv = self.derivatives(u, v)
         n = np.cross(su, sv)
         norm = np.linalg.norm(n, axis=-1)
-        bad = norm < TOL.normal_rel * (1.0 + np.linalg.norm(pts, axis=-1)) ** 2
+        bad = (norm < TOL.normal_rel * (1.0 + np.linalg.norm(pts, axis=-1)) ** 2) | _parallel(su, sv, norm)
         if np.any(bad):
             # a degenerate point (collapsed edge): take the normal a hair towards the middle
             ub, vb = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
-            ub = ub[bad] + TOL.normal_nudge_param * np.sign(0.5 - ub[bad])
-            vb = vb[bad] + TOL.normal_nudge_param * np.sign(0.5 - vb[bad])
-            n[bad] = self._raw_normal(ub, vb)
-            norm = np.linalg.norm(n, axis=-1)
+            u0, v0 = ub[bad], vb[bad]
+            ub = u0 + TOL.normal_nudge_param * np.sign(0.5 - u0)
+            vb = v0 + TOL.normal_nudge_param * np.sign(0.5 - v0)
+            _, su_b, sv_b = self.derivatives(ub, vb)
+            nb = np.cross(su_b, sv_b)
+            norm_b = np.linalg.norm(nb, axis=-1)
+            undefined = _parallel(su_b, sv_b, norm_b)
+            if np.any(undefined):
+                k = int(np.argmax(undefined))
+                raise SurfaceError(f"{self.source or 'surface'}: surface is degenerate (zero area, normal undefined: "
+                                   f"dS/du and dS/dv are parallel or zero) at u={float(u0[k]):.6g}, "
+                                   f"v={float(v0[k]):.6g}")
+            n[bad] = nb
+            norm[bad] = norm_b
         n = self._sign * n / norm[..., None]
         return SurfaceSample(pts, n, np.ones(pts.shape[:-1], dtype=bool))
 

@@ -18,6 +18,10 @@ if TYPE_CHECKING:  # pragma: no cover
 
 #: a direction change above this angle makes a corner (a move boundary) [rad]
 CORNER_RAD = np.deg2rad(1.0)
+#: most points a toolpath may have: as many as a trajectory may have samples
+#: (:data:`finplan.trajectory.build.MAX_SAMPLES`), since by default every point is a sample
+#: (about 1.2 kB each with the trajectory: 6 GB)
+MAX_POINTS = 5_000_000
 
 
 @dataclass(frozen=True)
@@ -150,7 +154,13 @@ def polyline_toolpath(chart: "Chart", chart_pts: FloatArray, path: "PathSpec", p
     probe = chart.probe()
     spacing = path.max_spacing_mm if path.max_spacing_mm is not None else default_spacing_mm(path)
     step = probe.max_chart_step_mm(path.chord_tol_mm, spacing)
-    pieces = np.maximum(1, np.ceil(seg_len / step - TOL.round_slack)).astype(np.int64)
+    with np.errstate(over="ignore", divide="ignore"):  # counted in float, checked before the cast
+        pieces_f = np.maximum(1.0, np.ceil(seg_len / step - TOL.round_slack))
+        n_points = float(np.sum(pieces_f)) + 1.0
+    if not n_points <= MAX_POINTS:
+        raise PathError(too_many_points_message(f"the {pattern} path", n_points, path, probe, spacing,
+                                                float(np.sum(seg_len)) * probe.stretch))
+    pieces = pieces_f.astype(np.int64)
     if np.all(pieces == 1):  # every chart segment is short enough already (a fine Hilbert grid)
         start = np.arange(len(c), dtype=np.int64)
         dense = c
@@ -190,6 +200,32 @@ def polyline_toolpath(chart: "Chart", chart_pts: FloatArray, path: "PathSpec", p
             "surface_stretch": probe.stretch, "surface_curvature_per_mm": probe.curvature_per_mm}
     info.update(meta or {})
     return Toolpath(pts, nrm, s, breaks.astype(np.int64), corner, pattern, locate, None, info)
+
+
+def spacing_reason(path: "PathSpec", probe: Any, spacing_mm: float) -> str:
+    """What sets the point spacing on the surface: ``path.chord_tol_mm`` on the curvature, or the spacing."""
+    k = float(probe.curvature_per_mm)
+    if k > 0 and math.sqrt(8.0 * path.chord_tol_mm / k) < spacing_mm:
+        return (f"{math.sqrt(8.0 * path.chord_tol_mm / k):.3g} mm (from path.chord_tol_mm {path.chord_tol_mm:g} mm "
+                f"on a curvature of {k:.3g} /mm)")
+    given = "" if path.max_spacing_mm is not None else ", the default"
+    return f"{spacing_mm:.3g} mm (path.max_spacing_mm{given})"
+
+
+def count_text(n: float) -> str:
+    """A point count for a message: ``6,900,000``, or ``1.2e+11`` when large, ``more than 1e308`` when infinite."""
+    if not math.isfinite(n):
+        return "more than 1e308"
+    return f"{n:,.0f}" if n < 1e12 else f"{n:.3g}"
+
+
+def too_many_points_message(what: str, n_points: float, path: "PathSpec", probe: Any, spacing_mm: float,
+                            length_mm: float) -> str:
+    """The refusal of a path needing more than :data:`MAX_POINTS` points, naming what sets its count."""
+    return (f"path: {what} at a point spacing of {spacing_reason(path, probe, spacing_mm)} needs about "
+            f"{count_text(n_points)} points (about {length_mm:.4g} mm on the surface), more than the "
+            f"{MAX_POINTS:,} a path may have; raise path.max_spacing_mm or path.chord_tol_mm, "
+            "or plan a smaller region")
 
 
 def default_spacing_mm(path: "PathSpec") -> float:

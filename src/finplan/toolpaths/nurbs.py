@@ -162,12 +162,27 @@ def interpolate(points_mm: Any, degree: int = 3, knots: str = "uniform") -> Inte
 
 
 def sample_params(curve: InterpolatedCurve, chord_tol_mm: float, max_spacing_mm: float) -> FloatArray:
-    """Curve parameters spaced so each chord's error stays within the tolerance, with every taught point."""
+    """Curve parameters spaced so each chord's error stays within the tolerance, with every taught point.
+
+    Refuses (:class:`PathError`) a spacing that would need more than ``model.MAX_POINTS`` points,
+    counted before any is made.
+    """
+    from .model import MAX_POINTS, count_text
+
     u_tab, s_tab = curve.arc_length_table()
     k = curve.curvature(u_tab)
     step = np.minimum(max_spacing_mm, np.sqrt(8.0 * chord_tol_mm / np.maximum(k, TINY)))
     # number of points as the integral of ds / step(s); points at its integer values, per taught interval
-    cnt = np.r_[0.0, np.cumsum(np.diff(s_tab) * 0.5 * (1.0 / step[1:] + 1.0 / step[:-1]))]
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # checked against the cap below
+        cnt = np.r_[0.0, np.cumsum(np.diff(s_tab) * 0.5 * (1.0 / step[1:] + 1.0 / step[:-1]))]
+    n_points = float(cnt[-1]) + len(curve.params)
+    if not n_points <= MAX_POINTS:
+        finest = float(np.min(step))
+        what = (f"path.max_spacing_mm {max_spacing_mm:g} mm" if finest >= max_spacing_mm
+                else f"path.chord_tol_mm {chord_tol_mm:g} mm on a curvature up to {float(np.max(k)):.3g} /mm")
+        raise PathError(f"path: the nurbs curve of {float(s_tab[-1]):.4g} mm at a point spacing down to {finest:.3g} mm "
+                        f"({what}) needs about {count_text(n_points)} points, more than the {MAX_POINTS:,} a path "
+                        "may have; raise path.max_spacing_mm or path.chord_tol_mm")
     out = [curve.params]
     for a, b in zip(curve.params[:-1], curve.params[1:]):
         ca, cb = np.interp([a, b], u_tab, cnt)

@@ -40,7 +40,8 @@ from .._types import FloatArray
 from ..errors import PathError
 from ..tolerances import TINY, TOL
 from ..units import S_PER_MIN
-from .model import CORNER_RAD, Toolpath, _chord_angles, arc_length, default_spacing_mm, row_norm
+from .model import (CORNER_RAD, MAX_POINTS, Toolpath, _chord_angles, arc_length, count_text, default_spacing_mm,
+                    row_norm)
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..geometry.base import Surface
@@ -111,7 +112,12 @@ def program_toolpath(prog: "GcodeProgram", surface: "Surface | None", path: "Pat
     # pieces longer than the point spacing are divided, as every pattern's are (the program's points kept)
     spacing = path.max_spacing_mm if path.max_spacing_mm is not None else default_spacing_mm(path)
     piece = row_norm(np.diff(pts, axis=0))
-    split = np.maximum(1, np.ceil(piece / spacing - TOL.round_slack)).astype(np.int64)
+    split_f = np.maximum(1.0, np.ceil(piece / spacing - TOL.round_slack))  # counted in float, checked, then cast
+    if not float(np.sum(split_f)) + 1.0 <= MAX_POINTS:
+        raise PathError(f"{prog.source}: the program's {float(np.sum(piece)):.4g} mm of feed moves at a point spacing "
+                        f"of {spacing:g} mm (path.max_spacing_mm) need about {count_text(float(np.sum(split_f)) + 1)} "
+                        f"points, more than the {MAX_POINTS:,} a path may have; raise path.max_spacing_mm")
+    split = split_f.astype(np.int64)
     if np.any(split > 1):
         at = np.repeat(np.arange(len(piece)), split)
         first = np.r_[0, np.cumsum(split)[:-1]]
@@ -215,7 +221,7 @@ def _move_lengths_of(prog: "GcodeProgram") -> FloatArray:
 def program_trajectory(toolpath: Toolpath, recipe: "Recipe") -> "Trajectory":
     """The trajectory of a program toolpath: re-planned (``motion.replan``) or timed by its F words."""
     from ..trajectory.build import build_trajectory, motion_for, tool_meta
-    from ..trajectory.model import Trajectory
+    from ..trajectory.model import Trajectory, require_finite
     from ..trajectory.spin import spin_frames
 
     motion = motion_for(recipe)
@@ -298,4 +304,5 @@ def program_trajectory(toolpath: Toolpath, recipe: "Recipe") -> "Trajectory":
             "duration_s": float(t_out[-1]), "length_mm": toolpath.length_mm, "tool": tool_meta(recipe.tool),
             "spin": recipe.path.spin}
     meta.update({k: v for k, v in toolpath.meta.items() if k not in meta})
+    require_finite(t_out, p, fr.quats_wxyz, nrm, feed)
     return Trajectory.from_arrays(t_out, p, fr.quats_wxyz, feed, nrm, s_mm=s, segment=seg, meta=meta)

@@ -115,6 +115,39 @@ def _pass_offsets(chart: "Chart", poly: FloatArray, t_dir: FloatArray, n_dir: Fl
     return offsets, lm.total_mm / n_gaps, gaps
 
 
+def _polygon_area(poly: FloatArray) -> float:
+    """Area of a (k, 2) polygon (shoelace) [mm^2]."""
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _check_points(chart: "Chart", poly: FloatArray, n_dir: FloatArray, n_passes: int, path: "PathSpec",
+                  h: float) -> None:
+    """Refuse, before the passes are laid out, a raster that would need more than ``MAX_POINTS`` points.
+
+    Estimated from the region: the passes' chart length is their number times the region's
+    mean chord across them (area / width), each divided into chart steps of the point spacing
+    (:meth:`.region.ChartProbe.max_chart_step_mm`), plus the two ends of every pass.
+    """
+    from .model import MAX_POINTS, count_text, default_spacing_mm, spacing_reason
+
+    cn = poly @ n_dir
+    width = float(np.ptp(cn))
+    area = _polygon_area(poly) - sum(_polygon_area(hole) for hole in chart.holes)
+    probe = chart.probe()
+    spacing = path.max_spacing_mm if path.max_spacing_mm is not None else default_spacing_mm(path)
+    step = probe.max_chart_step_mm(path.chord_tol_mm, spacing)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        chart_len = n_passes * max(area, 0.0) / width if width > 0 else 0.0
+        n_points = chart_len / step + 2.0 * n_passes
+    if not n_points <= MAX_POINTS:
+        raise PathError(f"path: {n_passes:,} zigzag passes (path.stepover_mm {h:g} mm) at a point spacing of "
+                        f"{spacing_reason(path, probe, spacing)} need about {count_text(n_points)} points (about "
+                        f"{chart_len * probe.stretch:.4g} mm on the surface), more than the {MAX_POINTS:,} a path "
+                        "may have; raise path.stepover_mm, path.max_spacing_mm or path.chord_tol_mm, "
+                        "or plan a smaller region")
+
+
 def generate(surface: "Surface", path: "PathSpec", tool: "ToolSpec") -> "Toolpath":
     """Zigzag passes over the region at ``path.angle_deg``, ``stepover`` apart, boustrophedon turns."""
     from .model import polyline_toolpath
@@ -129,6 +162,7 @@ def generate(surface: "Surface", path: "PathSpec", tool: "ToolSpec") -> "Toolpat
     n_dir = np.array([-math.sin(th), math.cos(th)])
     poly = _region_polygon(chart)
     offsets, spacing, measured = _pass_offsets(chart, poly, t_dir, n_dir, h, mode)
+    _check_points(chart, poly, n_dir, len(offsets), path, h)
     verts: list[FloatArray] = []
     n_pass = 0
     cn = poly @ n_dir

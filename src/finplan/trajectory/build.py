@@ -12,7 +12,7 @@ import numpy as np
 from .._types import FloatArray
 from ..tolerances import TOL
 from ..units import deg2rad
-from .model import Trajectory
+from .model import Trajectory, require_finite
 from .orientation import squad
 from .timing import PathTiming, junction_speeds, time_moves
 
@@ -263,6 +263,7 @@ def build_trajectory(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec
     elif not taught:
         meta["spin"] = spin
     meta.update({k: v for k, v in toolpath.meta.items() if k not in meta})
+    require_finite(t, pts, quats, nrm, v_mm_s)
     return Trajectory.from_arrays(t, pts, quats, v_mm_s, nrm, s_mm=s, accel_mm_s2=a_mm_s2,
                                   segment=move, meta=meta)
 

@@ -13,6 +13,32 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..recipe import ToolSpec
 
 
+def require_finite(t_s: Any, points_mm: Any, quats_wxyz: Any, normals: Any, feed_mm_s: Any) -> None:
+    """Raise :class:`~finplan.errors.PathError` at the first sample with a value that is not finite.
+
+    The last line of defence before any writer or backend sees a planned trajectory: a NaN
+    orientation (a surface normal that is undefined there) would be written as ``Anan Bnan``
+    or an empty CSV field.  Arrays: t_s (n,) [s], points_mm (n, 3) [mm], quats_wxyz (n, 4) [-],
+    normals (n, 3) [-], feed_mm_s (n,) [mm/s].
+    """
+    from ..errors import PathError
+
+    cols = (("time", t_s), ("point", points_mm), ("tool orientation", quats_wxyz), ("surface normal", normals),
+            ("feed", feed_mm_s))
+    if all(np.isfinite(np.asarray(values, float)).all() for _, values in cols):
+        return
+    n = len(np.asarray(t_s))
+    bad = np.zeros(n, dtype=bool)
+    for _, values in cols:
+        bad |= ~np.isfinite(np.asarray(values, float).reshape(n, -1)).all(axis=1)
+    i = int(np.argmax(bad))
+    what = [name for name, values in cols if not np.isfinite(np.asarray(values, float).reshape(n, -1)[i]).all()]
+    at = np.asarray(points_mm, float)[i]
+    where = f" at {np.round(at, 4).tolist()} mm" if np.isfinite(at).all() else ""
+    raise PathError(f"trajectory: sample {i}{where}: the {' and '.join(what)} {'is' if len(what) == 1 else 'are'} "
+                    f"not finite ({int(bad.sum()):,} of {n:,} samples; a degenerate surface has no normal there)")
+
+
 @dataclass(frozen=True)
 class Trajectory:
     """A tool trajectory sampled in time.
