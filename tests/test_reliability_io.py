@@ -365,3 +365,16 @@ def test_other_commands_refuse_their_own_input(cli, own):
     assert code == 2, err
     one_error(err, "names an input of this command", "the results table")
     assert results.read_bytes() == before
+
+
+def test_two_outputs_of_one_command_naming_one_file_are_refused(cli, tmp_path):
+    code, sheet, err = cli("taguchi", "design", FACTORS, "--array", "L18", "-o", "-")
+    assert code == 0, err
+    results = tmp_path / "results.csv"
+    results.write_text(sheet.replace(",\n", ",1.0\n"))
+    out = tmp_path / "a.png"
+    code, _, err = cli("taguchi", "analyze", results, "--response", "ra_um", "--goal", "smaller", "-o", out,
+                       "--plot", out)
+    assert code == 2, err
+    one_error(err, "names the same file as --output")
+    assert not out.exists()

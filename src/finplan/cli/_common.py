@@ -56,12 +56,16 @@ def check_outputs(*outputs: "tuple[str, Any]", inputs: Any = ()) -> None:
     """Check each ``(option, path)`` output file before any work (``-`` and None skipped): not a folder, a
     block device, a path under a file or a dangling link, and none of the command's ``inputs``
     (``(label, path)`` pairs, e.g. :func:`finplan.fileio.input_files` of the recipe).  OutputPathError, exit 2."""
-    from ..fileio import check_output_path
+    from ..errors import OutputPathError
+    from ..fileio import check_output_path, same_file
 
     inputs = list(inputs)
-    for option, path in outputs:
-        if path is not None and not is_stdout(path):
-            check_output_path(path, inputs, option)
+    given = [(option, path) for option, path in outputs if path is not None and not is_stdout(path)]
+    for i, (option, path) in enumerate(given):
+        check_output_path(path, inputs, option)
+        for other, earlier in given[:i]:
+            if same_file(path, earlier):
+                raise OutputPathError(f"{option} {path}: names the same file as {other}; give two files")
 
 
 def echo_json(data: Any) -> None:
