@@ -120,3 +120,27 @@ def unknown_name(kind: str, name: object, known: "list[str] | tuple[str, ...]") 
     hint = f" (did you mean '{close[0]}'?)" if close else ""
     return UnknownNameError(f"unknown {kind} '{name}'{hint}; known: {', '.join(known)}")
 
+
+# --- interruptions: the run was stopped from outside (not an error of finplan) -----------------------------
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a run that moves hardware, raised once the machine was stopped (feed hold, program stop).
+
+    A ``KeyboardInterrupt`` (so no ``except Exception`` takes it for a failed run); the message says
+    what was done.  The CLI prints it as one ``Error:`` line and exits with ``exit_code``.
+    """
+
+    exit_code = 130
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "interrupted"
+
+
+class Terminated(Interrupted):
+    """SIGTERM (``timeout(1)``, systemd, ``docker stop``) during a run that moves hardware: as Ctrl-C, exit 143."""
+
+    exit_code = 143
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "terminated (SIGTERM)"

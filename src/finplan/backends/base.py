@@ -7,6 +7,7 @@ only backends act.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol, runtime_checkable
@@ -29,6 +30,25 @@ class Capabilities:
         return [n for n in ("simulate", "write_program", "stream", "moves_hardware") if getattr(self, n)]
 
 
+class StopRequest(threading.Event):
+    """Set when a run must stop now: its timeout passed, SIGTERM or Ctrl-C came (``reason`` says which).
+
+    A backend that moves hardware watches ``options.stop`` while it runs (at
+    least every half second): once it is set, it stops the machine (feed hold
+    and reset, the robot program's stop), logs that, and raises
+    :class:`~finplan.errors.BackendError`.  The caller
+    (:func:`finplan.campaign.single.run_recipe`) waits a bounded time for it.
+    """
+
+    reason: str = ""
+
+    def request(self, reason: str) -> None:
+        """Ask the run to stop, saying why (``"timed out after 3 s"``, ``"SIGTERM"``)."""
+        if not self.is_set():
+            self.reason = reason
+        self.set()
+
+
 @dataclass(frozen=True)
 class RunOptions:
     """How to run.
@@ -39,6 +59,8 @@ class RunOptions:
     timeout_s : give up after this long (None: no limit).
     extra : backend-specific options.
     progress : optional callback ``progress(fraction, message)``.
+    stop : a :class:`StopRequest` the caller sets to stop the run (timeout, SIGTERM, Ctrl-C); None: no
+        one will (the backend may run in the main thread and see ``KeyboardInterrupt`` instead).
     """
 
     out_dir: Path | None = None
@@ -47,6 +69,7 @@ class RunOptions:
     timeout_s: float | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
     progress: Callable[[float, str], None] | None = None
+    stop: StopRequest | None = None
 
 
 @dataclass
@@ -91,6 +114,10 @@ class Backend(Protocol):
       run of ``taguchi run`` (all before the first one starts) call it.
     * ``warm_up() -> None``: import what runs need; a campaign worker calls it
       before its first run's timeout clock starts.
+
+    A backend that moves hardware watches ``options.stop`` (a
+    :class:`StopRequest`) while it runs: set on the run's timeout, SIGTERM or
+    Ctrl-C, it stops the machine, logs it and raises.
     """
 
     name: str

@@ -15,6 +15,9 @@ real hardware, so it needs ``execute`` (and a ``machine:`` section, which
 :func:`finplan.backends.dispatch` requires); the stream log (every line sent,
 every answer) is ``stream.log`` in the run folder.  An operator's feed hold
 is waited out, with a message through ``options.progress`` and the log.
+``options.stop`` set (a timeout, SIGTERM, Ctrl-C: see
+:func:`finplan.campaign.single.run_recipe`) stops the stream with a feed
+hold and a soft reset (:class:`~finplan.backends.grbl.StreamStopped`).
 """
 
 from __future__ import annotations
@@ -157,7 +160,8 @@ class GcodeBackend:
         transport = open_transport(options.port, int(extra.get("baud", 115200)))
         try:
             write(f"# streaming {len(lines)} lines to {options.port}")
-            res = stream_program(lines, transport, write, on_line=progress, on_message=message, **kw)
+            res = stream_program(lines, transport, write, on_line=progress, on_message=message, stop=options.stop,
+                                 **kw)
             write(f"# done: {res.lines_ok} lines acknowledged in {res.duration_s:.3f} s, "
                   f"largest buffer fill {res.max_fill_bytes} bytes")
             log.append(f"gcode: streamed {res.lines_ok} lines to {options.port}")

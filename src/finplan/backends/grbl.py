@@ -4,12 +4,20 @@ grbl keeps a 128-byte serial receive buffer.  The sender counts the bytes of
 every line sent and not yet answered; it sends the next line only if it fits
 in what is left, and frees a line's bytes when its answer (``ok`` or
 ``error:N``) comes back (grbl's ``stream.py``, "aggressive" mode).  The buffer
-stays full, so the planner never starves, and nothing overflows.
+stays full, so the planner never starves, and nothing overflows.  At most
+127 bytes (:data:`INFLIGHT_MAX_BYTES`) are unanswered: grbl 1.1's ring holds
+128, but grbl 0.9's and several ports' 128-slot rings hold 127, and an
+overflow drops a byte of a line silently (``X12.5`` becomes ``X1.5``); one
+byte less costs nothing measurable.
 
 * ``error:N`` or ``ALARM:N``: nothing more is sent; a feed hold ``!`` stops
   the motion under control, then a soft reset (``Ctrl-X``) discards what the
   controller had buffered (grbl keeps running the lines after an error).
-* Ctrl-C while streaming: feed hold ``!`` at once, then the interrupt goes on.
+* Ctrl-C while streaming, or a stop request (``stop``: a timeout, SIGTERM, set
+  from another thread by :func:`finplan.campaign.single.run_recipe`): feed
+  hold ``!`` at once, then, once the motion has stopped (``Hold:0``, at most
+  ``hold_wait_s``), a soft reset (``Ctrl-X``) that drops the buffered lines and
+  stops the spindle; then the interrupt goes on, or :class:`StreamStopped`.
 * An operator's feed hold (state ``Hold``) or an open door (``Door``) is not a
   lost controller: the sender waits for the cycle start, telling ``on_message``.
 * Every line sent (``>``) and every answer (``<``) goes to the log, with time.
@@ -30,12 +38,14 @@ from typing import Any, Callable, Protocol
 
 from ..errors import BackendError, InputError
 
-__all__ = ["RX_BUFFER_BYTES", "LINE_MAX_CHARS", "Transport", "TcpTransport", "SerialTransport", "open_transport",
+__all__ = ["RX_BUFFER_BYTES", "INFLIGHT_MAX_BYTES", "LINE_MAX_CHARS", "StreamStopped", "Transport", "TcpTransport", "SerialTransport", "open_transport",
            "prepare_program", "check_grbl", "ProgramLine", "StreamResult", "GrblError", "stream_program",
            "stream_text", "ERRORS", "ALARMS"]
 
 #: grbl's serial receive buffer [bytes]
 RX_BUFFER_BYTES = 128
+#: the most bytes the sender leaves unanswered [bytes]: one less than the buffer (a 128-slot ring holds 127)
+INFLIGHT_MAX_BYTES = RX_BUFFER_BYTES - 1
 from ..program.gcode import LINE_MAX_CHARS  # grbl's line buffer: 80 characters, the newline included
 
 ERRORS = {
@@ -60,6 +70,14 @@ ALARMS = {
 
 class GrblError(BackendError):
     """The controller answered ``error:N`` or ``ALARM:N``, stopped answering, or reset."""
+
+
+class StreamStopped(GrblError):
+    """Streaming stopped on request (``stop``: a timeout, SIGTERM, Ctrl-C elsewhere); feed hold and reset sent."""
+
+
+class _StopNow(Exception):
+    """The stop request was seen (internal: turned into the feed hold and :class:`StreamStopped`)."""
 
 
 class Transport(Protocol):
@@ -218,13 +236,19 @@ class StreamResult:
 class _Lines:
     """Answers from the controller, one line at a time."""
 
-    def __init__(self, transport: Transport) -> None:
+    def __init__(self, transport: Transport, stop: Any = None) -> None:
         self.t = transport
         self.buf = b""
+        #: an Event-like stop request, looked at every read (at most every half second); None while stopping
+        self.stop = stop
 
     def next(self, timeout_s: float) -> str | None:
         deadline = time.monotonic() + timeout_s
-        while b"\n" not in self.buf:
+        while True:
+            if self.stop is not None and self.stop.is_set():
+                raise _StopNow()
+            if b"\n" in self.buf:
+                break
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
@@ -233,10 +257,12 @@ class _Lines:
         return line.decode("ascii", "replace").strip()
 
 
-def _stop(transport: Transport, lines: _Lines, log: Callable[[str], None], hold_wait_s: float) -> None:
+def _stop(transport: Transport, lines: _Lines, log: Callable[[str], None], hold_wait_s: float,
+          why: str = "") -> None:
     """Feed hold, wait for the hold to complete, then soft reset to drop the buffered lines."""
+    lines.stop = None  # the stop itself is not interrupted by the request that asked for it
     transport.write(b"!")
-    log("! feed hold")
+    log(f"! feed hold ({why})" if why else "! feed hold")
     deadline = time.monotonic() + hold_wait_s
     while time.monotonic() < deadline:
         transport.write(b"?")
@@ -257,8 +283,13 @@ def _stop(transport: Transport, lines: _Lines, log: Callable[[str], None], hold_
 def stream_program(lines: list[ProgramLine], transport: Transport, log: Callable[[str], None] = lambda s: None, *,
                    rx_buffer_bytes: int = RX_BUFFER_BYTES, answer_timeout_s: float = 30.0, wake_s: float = 2.0,
                    hold_wait_s: float = 5.0, on_line: Callable[[int, int], None] | None = None,
-                   on_message: Callable[[str], None] | None = None) -> StreamResult:
+                   on_message: Callable[[str], None] | None = None, stop: Any = None) -> StreamResult:
     """Stream ``lines`` (from :func:`prepare_program`) with the character-counting protocol.
+
+    rx_buffer_bytes : the controller's receive buffer [bytes]; at most one byte less is unanswered.
+    stop : an Event-like stop request (``is_set()``, optional ``reason``), looked at before every
+        line and at least every half second while waiting: once set, feed hold, reset, and
+        :class:`StreamStopped`.
 
     on_line : called as ``on_line(answered, total)`` after every answer.
     on_message : called with a line for the operator (a feed hold being waited out, its release);
@@ -269,10 +300,12 @@ def stream_program(lines: list[ProgramLine], transport: Transport, log: Callable
     Raises :class:`GrblError` on ``error:N``, ``ALARM:N``, an Alarm state at
     the start, a reset of the controller or no answer within
     ``answer_timeout_s``; the motion has been stopped (feed hold, soft reset)
-    by then.  On ``KeyboardInterrupt`` a feed hold is sent before it goes on.
+    by then.  On ``KeyboardInterrupt`` the feed hold is sent at once and the
+    reset once the motion has stopped, before it goes on.
     """
     t0 = time.monotonic()
-    reader = _Lines(transport)
+    reader = _Lines(transport, stop)
+    limit = rx_buffer_bytes - 1
     inflight: deque[tuple[ProgramLine, int]] = deque()
     fill = max_fill = sent = ok = 0
 
@@ -405,8 +438,10 @@ def stream_program(lines: list[ProgramLine], transport: Transport, log: Callable
                                 f"{state_now or 'unknown: no status report'}); feed hold and reset sent")
 
         for line in lines:
+            if stop is not None and stop.is_set():
+                raise _StopNow()
             n = len(line.text) + 1
-            while inflight and fill + n > rx_buffer_bytes:
+            while inflight and fill + n > limit:
                 answer_one()
             transport.write(line.text.encode("ascii") + b"\n")
             inflight.append((line, n))
@@ -419,12 +454,20 @@ def stream_program(lines: list[ProgramLine], transport: Transport, log: Callable
                 handle(reader.next(0.0) or "")
         while inflight:
             answer_one()
+    except _StopNow:
+        why = str(getattr(stop, "reason", "") or "stop requested")
+        stamp(f"# stop requested ({why}) with {ok} of {len(lines)} lines done: feed hold, then reset")
+        _stop(transport, reader, stamp, hold_wait_s, why)
+        raise StreamStopped(f"streaming stopped with {ok} of {len(lines)} lines done: feed hold and soft reset "
+                            f"sent") from None
     except KeyboardInterrupt:
         try:
-            transport.write(b"!")
+            transport.write(b"!")  # at once, before anything else
             stamp("! feed hold (interrupted)")
-        finally:
-            raise
+            _stop(transport, reader, stamp, hold_wait_s)  # its ! again is harmless; then the reset
+        except BackendError as exc:  # the controller lost meanwhile: the interrupt goes on all the same
+            stamp(f"# {exc}")
+        raise
     return StreamResult(sent, ok, time.monotonic() - t0, max_fill)
 
 

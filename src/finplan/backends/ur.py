@@ -23,7 +23,9 @@
   errors of the program) are read in both cases.  ``options.extra['state']``
   (``"rtde"`` or ``"primary"``) chooses.
 * A protective or emergency stop, a program error, a lost controller, Ctrl-C,
-  SIGTERM or ``options.timeout_s``: the program is stopped (the dashboard
+  SIGTERM, ``options.timeout_s`` or ``options.stop`` set (the timeout, SIGTERM
+  or Ctrl-C of :func:`finplan.campaign.single.run_recipe`, which runs the
+  backend in a worker thread): the program is stopped (the dashboard
   server's ``stop`` on TCP port 29999; if that fails, a short program with
   ``stopl`` on the script port) and the run fails (:class:`URError`, exit 1;
   an interrupt goes on as ``KeyboardInterrupt``).
@@ -52,7 +54,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from .. import __version__
-from ..errors import BackendError, InputError, LimitError
+from ..errors import BackendError, InputError, LimitError, Terminated
 from .base import Capabilities, RunOptions, RunResult
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -60,7 +62,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..planning import Plan
     from ..recipe import Recipe
 
-__all__ = ["URBackend", "URError", "RobotState", "RobotMessage", "PrimaryParser", "PrimaryStream", "RtdeStream",
+__all__ = ["URBackend", "URError", "URStopped", "RobotState", "RobotMessage", "PrimaryParser", "PrimaryStream", "RtdeStream",
            "ControllerAddress", "controller_address", "check_script", "script_poses", "stop_program",
            "ROBOT_MODES", "SAFETY_MODES", "PORTS"]
 
@@ -106,6 +108,10 @@ _SUMMARY_KEYS = ("force_mean_n", "force_std_n", "force_pp_n", "force_max_abs_err
 
 class URError(BackendError):
     """The controller refused the program, stopped it (protective or emergency stop), or was lost."""
+
+
+class URStopped(URError):
+    """The run was stopped on request (``options.stop``: a timeout, SIGTERM, Ctrl-C)."""
 
 
 # --- what the controller says ------------------------------------------------------------------------------
@@ -560,8 +566,8 @@ def stop_program(addr: ControllerAddress, log: Callable[[str], None], timeout_s:
         return False
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM during a run: handled like Ctrl-C (the program is stopped first)."""
+class _Terminated(Terminated):
+    """SIGTERM during a run in the main thread: handled like Ctrl-C (the program is stopped first)."""
 
 
 # --- progress along the path -------------------------------------------------------------------------------
@@ -733,11 +739,16 @@ class URBackend:
                 streams.insert(0, RtdeStream(addr.host, float(extra.get("rtde_frequency_hz", -1.0)),
                                              extra.get("rtde_interface")))
             state_source = streams[0]
+            progress: _Progress | None = None
             last_key = None
             last_state: RobotState | None = None
 
             def poll(timeout_s: float) -> list[RobotState | RobotMessage]:
                 nonlocal last_key, last_state
+                if options.stop is not None and options.stop.is_set():
+                    where = (f"near trajectory point {progress.k}/{progress.n}: the program was stopped"
+                             if progress is not None else "the program was stopped" if sent else "nothing sent")
+                    raise URStopped(f"run stopped on request ({options.stop.reason or 'stop'}), {where}")
                 got: list[RobotState | RobotMessage] = []
                 for s in streams:
                     for ev in s.poll(timeout_s if s is state_source else 0.0):
@@ -831,7 +842,9 @@ class URBackend:
                     raise URError(f"backend 'ur' timed out after {timeout_s:g} s: the program was stopped")
         except BaseException as exc:
             if sent:
-                why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failure"
+                why = ("interrupted" if isinstance(exc, KeyboardInterrupt)
+                       else f"stop requested: {options.stop.reason or 'stop'}" if isinstance(exc, URStopped)
+                       else "failure")
                 write(f"! stopping the program ({why}: {' '.join(str(exc).split()) or type(exc).__name__})")
                 stop_program(addr, write)
             raise

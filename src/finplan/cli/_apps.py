@@ -65,9 +65,9 @@ class FinplanGroup(typer.core.TyperGroup):
             message = " ".join(str(exc).split("\n")).strip() or type(exc).__name__
             typer.echo(f"Error: {message}", err=True)
             raise typer.Exit(exc.exit_code) from None
-        except KeyboardInterrupt:
-            typer.echo("Error: interrupted", err=True)
-            raise typer.Exit(130) from None
+        except KeyboardInterrupt as exc:  # finplan.errors.Interrupted / Terminated say what was stopped
+            typer.echo(f"Error: {' '.join(str(exc).split()) or 'interrupted'}", err=True)
+            raise typer.Exit(getattr(exc, "exit_code", 130)) from None
         except OSError as exc:
             if exc.errno == errno.EPIPE and exc.filename in (None, STDOUT_NAME):
                 # the reader of stdout went away (| head): what was asked for was delivered up to there
