@@ -119,6 +119,23 @@ def test_path_generate_refuses_them_without_a_warning_or_a_file(tmp_path, cli, c
     assert runtime == [] and not out_ngc.exists()
 
 
+@pytest.mark.parametrize("knots, message", [
+    ([0, 0, 0, 0, 1e-200, 1, 1, 1, 1], "knots_u: the knot span [0, 1e-200] is shorter than 1e-12"),
+    ([-1e308] * 4 + [0] + [1e308] * 4, "knots_u: knots must lie within"),
+])
+def test_knots_that_put_derivatives_out_of_range_are_refused(tmp_path, cli, knots, message):
+    """A span of 1e-200 gives derivatives of 1e200 (their squares overflow); knots of 1e308 overflow their spans."""
+    data = {"degree_u": 3, "degree_v": 3, "knotvector_u": knots, "knotvector_v": [0, 0, 0, 0, 1, 1, 1, 1],
+            "size_u": 5, "size_v": 4,
+            "control_points": {"points": [[10.0 * i, 10.0 * j, float((i * j) % 3)] for i in range(5) for j in range(4)]}}
+    surf = tmp_path / "knots.json"
+    surf.write_text(json.dumps({"shape": {"type": "surface", "count": 1, "data": [data]}}))
+    code, out, err, runtime = _invoke(cli, "surface", "info", surf, "--format", "json")
+    assert code == 2, (out, err)
+    _one_error(err, message)
+    assert runtime == []
+
+
 def test_degenerate_message_names_where(tmp_path):
     from finplan.geometry import load_surface
 

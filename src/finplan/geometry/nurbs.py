@@ -1,4 +1,4 @@
-"""B-spline and NURBS surfaces, evaluated vectorised with scipy's ``NdBSpline``.
+"""B-spline and NURBS surfaces, evaluated vectorised as scipy's ``NdBSpline`` (:mod:`.bspline`).
 
 The surface (seed 000: ``Q(u, v) = sum_i sum_j B_ij N_i,k(u) M_j,l(v)``; with
 weights it is the rational form) is evaluated on homogeneous control points
@@ -25,6 +25,9 @@ from .base import MAX_COORD_MM, Surface, SurfaceSample
 #: all its weights, and CAD weights lie within a few decades of each other; beyond this the homogeneous
 #: sums under- and overflow
 MAX_WEIGHT_RATIO = 1e12
+#: largest knot value accepted [-]: any parametrisation in use lies far inside, and differences of knots
+#: (spans, the parameter domain) stay finite
+MAX_KNOT = 1e100
 #: parameters (per direction) of the grid a new surface is checked on for a degenerate normal
 CHECK_GRID = 9
 
@@ -83,6 +86,8 @@ def validate_net(degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, ctrl:
                                f"points of degree {p}, got {k.size}")
         if not np.all(np.isfinite(k)):
             raise SurfaceError(f"{where}: {name}: knots must be finite")
+        if np.any(np.abs(k) > MAX_KNOT):
+            raise SurfaceError(f"{where}: {name}: knots must lie within +-{MAX_KNOT:.0e}, got {k[np.abs(k) > MAX_KNOT][0]:g}")
         d = np.diff(k)
         if np.any(d < 0):
             i = int(np.argmax(d < 0))
@@ -90,6 +95,12 @@ def validate_net(degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, ctrl:
                                f"at position {i + 1}")
         if not k[n] > k[p]:
             raise SurfaceError(f"{where}: {name}: empty parameter domain [{k[p]:g}, {k[n]:g}]")
+        span = np.diff(k[p:n + 1])
+        short = (span > 0) & (span < TOL.param * (k[n] - k[p]))
+        if short.any():  # the derivatives across such a span are out of range
+            i = p + int(np.argmax(short))
+            raise SurfaceError(f"{where}: {name}: the knot span [{k[i]:g}, {k[i + 1]:g}] is shorter than {TOL.param:g} "
+                               "of the parameter domain: knots this close are one knot (repeat it instead)")
         inner = k[p + 1:n]
         if inner.size:
             _, counts = np.unique(inner, return_counts=True)
@@ -123,7 +134,7 @@ class NurbsSurface(Surface):
 
     def __init__(self, degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, control_points_mm: Any,
                  weights: Any = None, *, source: str = "", flip_normals: bool | None = None) -> None:
-        from scipy.interpolate import NdBSpline
+        from .bspline import TensorBSpline  # scipy's NdBSpline bit for bit, without importing scipy.interpolate
 
         self.source = source
         ku, kv, net, w = validate_net(degree_u, degree_v, knots_u, knots_v, control_points_mm, weights,
@@ -143,7 +154,7 @@ class NurbsSurface(Surface):
         # the surface is unchanged by scaling every weight; a power of two keeps each value's bits
         ws = w if 2.0 ** -64 <= w.max() <= 2.0 ** 64 else np.ldexp(w, -int(np.frexp(w.max())[1]))
         homog = np.concatenate([net * ws[..., None], ws[..., None]], axis=2)
-        self._spline = NdBSpline((ku, kv), homog, (self.degree_u, self.degree_v), extrapolate=False)
+        self._spline = TensorBSpline((ku, kv), homog, (self.degree_u, self.degree_v))
         self._sign = 1.0
         if flip_normals is None:
             mid = self._raw_normal(np.array([0.5]), np.array([0.5]))[0]
