@@ -1,4 +1,14 @@
-"""Atomic output: a failed command leaves no half-written file behind."""
+"""Atomic output: a failed command leaves no half-written file behind.
+
+An output path is looked at before anything is written (:func:`output_target`): a regular file is
+replaced atomically, a character device, FIFO or open descriptor (``/dev/null``, ``/dev/stdout``) is
+written directly and never replaced, a symbolic link to a file writes that file; a folder, a block
+device, a socket, a dangling link or a path under a file is refused.  OS errors become one line
+``<path>: <what failed> (<strerror>)`` (:class:`~finplan.errors.OutputPathError`, exit 2, or
+:class:`~finplan.errors.WriteError`, exit 1).  :func:`check_output_path` and :func:`check_output_dir`
+check an output before the work, with :func:`refuse_input` against the command's own inputs
+(:func:`input_files` of a recipe).
+"""
 
 from __future__ import annotations
 
