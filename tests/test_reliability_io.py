@@ -131,6 +131,18 @@ def test_o_symlink_to_dev_full_gives_one_error_line_and_keeps_the_link(cli, tmp_
     assert os.path.islink(link) and os.readlink(link) == "/dev/full"
 
 
+def test_o_block_device_is_refused_and_stays(cli, tmp_path):
+    node = tmp_path / "disk.csv"
+    try:
+        os.mknod(node, 0o600 | stat.S_IFBLK, os.makedev(7, 0))  # a loop device's numbers; never opened
+    except OSError as exc:
+        pytest.skip(f"cannot make a device node here ({exc})")
+    code, _, err = cli("taguchi", "design", FACTORS, "--array", "L18", "-o", node)
+    assert code == 2, err
+    one_error(err, str(node), "block device")
+    assert stat.S_ISBLK(os.lstat(node).st_mode)
+
+
 def test_o_dangling_symlink_is_refused_and_not_followed(cli, tmp_path):
     link = tmp_path / "p.csv"
     link.symlink_to(tmp_path / "elsewhere" / "made.csv")
