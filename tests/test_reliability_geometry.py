@@ -246,12 +246,13 @@ class _GuardedNumpy:
 
 @pytest.fixture
 def guarded(monkeypatch):
+    import finplan.program.gcode_read as gcode_read
     import finplan.toolpaths.model as model
     import finplan.toolpaths.nurbs as nurbs
     import finplan.toolpaths.program as program
     import finplan.toolpaths.zigzag as zigzag
 
-    for mod in (model, nurbs, program):
+    for mod in (model, nurbs, program, gcode_read):
         monkeypatch.setattr(mod, "np", _GuardedNumpy())
     calls = []
     clip = zigzag._clip_line
@@ -302,6 +303,19 @@ def test_a_10km_plate_is_refused_by_its_point_count(tmp_path, cli, guarded):
     code, out, err, runtime = _invoke(cli, "path", "generate", _recipe(tmp_path, plate), "-o", out_csv)
     assert code == 2, (out, err)
     _one_error(err, "2 mm (path.max_spacing_mm, the default) needs about 39,375,001 points")
+    assert runtime == [] and not out_csv.exists()
+
+
+def test_program_arcs_divided_past_the_cap_are_refused_before_the_work(tmp_path, cli, guarded):
+    """Three 5 mm arcs at a chord tolerance of 1e-12 mm: 7.5 million points (1.7 GB, 11 s, before the cap)."""
+    (tmp_path / "arc.ngc").write_text("G21 G90 G94 G17\nG0 X0 Y0 Z1\nG1 Z0 F300\nG2 X10 Y0 I5 J0 F300\n"
+                                      "G2 X0 Y0 I-5 J0\nG2 X10 Y0 I5 J0\nM2\n")
+    (tmp_path / "plate.yaml").write_text("kind: plane\nsize_mm: [100, 100]\n")
+    recipe = _recipe(tmp_path, tmp_path / "plate.yaml", "{pattern: program, file: arc.ngc, chord_tol_mm: 1e-12}")
+    out_csv = tmp_path / "p.csv"
+    code, out, err, runtime = _invoke(cli, "path", "generate", recipe, "-o", out_csv)
+    assert code == 2, (out, err)
+    _one_error(err, "path.chord_tol_mm 1e-12 mm divides the program's 3 arcs (radius up to 5 mm) into about 7,451,857")
     assert runtime == [] and not out_csv.exists()
 
 
