@@ -198,6 +198,8 @@ def test_a_failed_run_leaves_no_empty_run_folder(tmp_path):
     assert not out.exists()
     out.mkdir()
     (out / "keep.txt").write_text("mine")
-    with pytest.raises(BackendError):
+    from finplan.errors import InputError
+
+    with pytest.raises(InputError, match="holds keep.txt"):  # not a run folder: refused before the run (D16)
         run_recipe(r, Boom(), out)
     assert [p.name for p in out.iterdir()] == ["keep.txt"]

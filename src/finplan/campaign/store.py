@@ -12,19 +12,21 @@ A re-run skips ``done`` runs and runs the others again (``attempts`` counts).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
+import re
 import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable, TypeVar
 
-from ..errors import FileInputError, InputError
+from ..errors import FileInputError, FinplanError, InputError, OutputPathError, WriteError
 
-__all__ = ["CampaignStore", "PlannedRun", "StoredRun", "StoreMismatchError", "STORE_NAME", "fingerprint",
-           "Measurement", "open_store"]
+__all__ = ["CampaignStore", "PlannedRun", "StoredRun", "StoreMismatchError", "StoreDamagedError", "STORE_NAME",
+           "fingerprint", "Measurement", "open_store", "store_error"]
 
 STORE_NAME = "campaign.sqlite"
 _SCHEMA_VERSION = "1"
@@ -76,6 +78,76 @@ CREATE TABLE IF NOT EXISTS run_history (
 
 class StoreMismatchError(InputError):
     """The folder holds a store written for another recipe or design."""
+
+
+class StoreDamagedError(FileInputError):
+    """``campaign.sqlite`` is damaged (not a database, a malformed page, text that is not UTF-8, a row that
+    does not decode): exit 2, the campaign is not started; move the file away to start again."""
+
+
+#: SQLite result codes (``sqlite3.Error.sqlite_errorname``, Python 3.11) that mean a damaged store
+_DAMAGED = ("SQLITE_CORRUPT", "SQLITE_NOTADB", "SQLITE_ERROR", "SQLITE_MISMATCH", "SQLITE_FORMAT")
+#: ... and those that mean the folder cannot be written (permissions, a read-only file system)
+_UNWRITABLE = ("SQLITE_READONLY", "SQLITE_CANTOPEN", "SQLITE_PERM", "SQLITE_AUTH")
+
+
+def _fsize_hint() -> str:
+    """``, the file size limit (ulimit -f) is N bytes`` when the process has one (SQLite says only I/O error)."""
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    except (ImportError, OSError, ValueError):  # pragma: no cover - not POSIX
+        return ""
+    return "" if soft == resource.RLIM_INFINITY else f"; the file size limit (ulimit -f) is {soft} bytes"
+
+
+def store_error(path: str | os.PathLike[str], exc: BaseException, doing: str) -> FinplanError:
+    """The one-line error for a failure of the store at ``path`` while ``doing`` (a verb phrase).
+
+    A damaged store (see :class:`StoreDamagedError`; also a row whose JSON does not
+    decode) is exit 2, and so is a store the folder does not let be written
+    (:class:`~finplan.errors.OutputPathError`); a write that failed (disk full,
+    file too large, I/O error) is :class:`~finplan.errors.WriteError` (exit 1):
+    the runs committed before it are kept.
+    """
+    name = str(getattr(exc, "sqlite_errorname", "") or "")
+    text = " ".join(str(exc).split())
+    m = re.search(r"Could not decode to UTF-8 column '([^']*)'", text)
+    if m:  # the message holds the undecodable bytes themselves: name the column only
+        text = f"column '{m.group(1)}' holds text that is not UTF-8"
+    if len(text) > 200:
+        text = text[:200] + "..."
+    if (m or isinstance(exc, (ValueError, TypeError, KeyError)) or name.startswith(_DAMAGED)
+            or (not name and isinstance(exc, sqlite3.DatabaseError) and "malformed" in text)):
+        return StoreDamagedError(f"{path}: campaign store is damaged ({text}); use another -o folder, or move "
+                                 f"{Path(path).parent} away, to start the campaign again")
+    if name.startswith(_UNWRITABLE):
+        return OutputPathError(f"{path}: cannot {doing} ({text}): the campaign folder is not writable")
+    hint = _fsize_hint() if name.startswith(("SQLITE_IOERR", "SQLITE_FULL")) or not name else ""
+    return WriteError(f"{path}: cannot {doing} ({text}{hint}); the runs committed before are kept")
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _mapped(doing: str, *, decode: bool = False) -> Callable[[_F], _F]:
+    """Method decorator: a ``sqlite3.Error`` (and with ``decode`` a row that does not decode) becomes the one
+    error of :func:`store_error`; an open transaction is rolled back first."""
+    caught: tuple[type[BaseException], ...] = (sqlite3.Error,) + ((ValueError, TypeError, KeyError) if decode else ())
+
+    def wrap(fn: _F) -> _F:
+        @functools.wraps(fn)
+        def inner(self: "CampaignStore", *args: Any, **kwargs: Any) -> Any:
+            try:
+                return fn(self, *args, **kwargs)
+            except FinplanError:
+                raise
+            except caught as exc:
+                self._rollback()
+                raise store_error(self.path, exc, doing) from None
+        return inner  # type: ignore[return-value]
+    return wrap
 
 
 @dataclass(frozen=True)
@@ -167,44 +239,89 @@ class CampaignStore:
 
     def __init__(self, folder: str | os.PathLike[str], fingerprint: str | None, *, restart: bool = False,
                  meta: dict[str, str] | None = None, source: str = "") -> None:
+        from .folders import check_campaign_folder, clean_stages, discard_outputs, os_error
+
         self.folder = Path(folder)
+        self.path = self.folder / STORE_NAME
+        self.conn = None  # type: ignore[assignment]
+        self._lock_fh = None
         if fingerprint is None:  # open_store: an existing store, no campaign lock (records go by transactions)
-            self.path = self.folder / STORE_NAME
-            self._lock_fh = None
             if not self.path.is_file():
                 raise FileInputError(f"{self.folder}: no campaign store here (run finplan taguchi run first)")
             self._connect()
-            if self.meta_value("fingerprint") is None:
+            try:
+                if self.meta_value("fingerprint") is None:
+                    raise FileInputError(f"{self.path}: not a finplan campaign store (no campaign in it)")
+            except BaseException:
                 self.close()
-                raise FileInputError(f"{self.path}: not a finplan campaign store (no campaign in it)")
+                raise
             return
+        check_campaign_folder(self.folder)  # new, empty or a campaign's: nothing of someone else's is overwritten
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise FileInputError(f"{self.folder}: cannot create the campaign folder ({exc.strerror})") from None
-        self.path = self.folder / STORE_NAME
+            raise os_error(self.folder, "cannot create the campaign folder", exc) from None
         self._lock_fh = self._lock()
-        self._connect()
-        self._adopt(fingerprint, restart, meta or {}, source)
+        try:
+            self._connect()
+            had_campaign = self.meta_value("fingerprint") is not None
+            self._adopt(fingerprint, restart, meta or {}, source)
+        except BaseException:
+            self.close()
+            raise
+        clean_stages(self.folder / "runs")  # temporary run folders of a campaign killed mid-run
+        if restart and had_campaign:  # the discarded runs' folders and tables would sit beside the new ones
+            discard_outputs(self.folder)
 
     def _connect(self) -> None:
         try:
             self.conn = sqlite3.connect(self.path, isolation_level=None, timeout=60.0)
         except sqlite3.Error as exc:
-            raise FileInputError(f"{self.path}: cannot open the campaign store ({exc})") from None
+            raise store_error(self.path, exc, "open the campaign store") from None
         try:
             self.conn.execute("PRAGMA journal_mode=WAL")
             self.conn.execute("PRAGMA synchronous=FULL")
             self.conn.executescript(_SCHEMA)
-        except sqlite3.DatabaseError as exc:
+            self._check()
+        except (sqlite3.Error, ValueError, TypeError, KeyError) as exc:
+            if isinstance(exc, FinplanError):
+                self.close()
+                raise
             self.close()
-            raise FileInputError(f"{self.path}: not a finplan campaign store ({exc})") from None
+            raise store_error(self.path, exc, "open the campaign store") from None
+
+    def _check(self) -> None:
+        """Refuse a damaged store before anything runs: SQLite's own check of its pages, then every row read."""
+        problems = [row[0] for row in self.conn.execute("PRAGMA quick_check(5)").fetchall()]
+        if problems != ["ok"]:
+            raise StoreDamagedError(f"{self.path}: campaign store is damaged ({'; '.join(map(str, problems))[:200]}"
+                                    f"); use another -o folder, or move {self.folder} away, to start the "
+                                    f"campaign again")
+        self.meta()
+        self._read_runs("row >= 0")
+        self.history()
+        self.conn.execute("SELECT id, key, attempt, name, value, entered, user, entered_utc, how, corrects "
+                          "FROM measurements").fetchall()
+
+    def _rollback(self) -> None:
+        conn = getattr(self, "conn", None)
+        if conn is not None and conn.in_transaction:  # SQLite ends a transaction itself on an I/O error
+            try:
+                conn.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass
 
     # --- opening ---------------------------------------------------------------------
 
     def _lock(self) -> Any:
         """Hold an exclusive lock on the folder: two campaigns writing one store would corrupt it."""
-        fh = open(self.folder / ".campaign.lock", "a+")
+        from .folders import os_error
+
+        path = self.folder / ".campaign.lock"
+        try:
+            fh = open(path, "a+")
+        except OSError as exc:
+            raise os_error(path, "cannot lock the campaign folder", exc) from None
         try:
             import fcntl
 
@@ -216,6 +333,7 @@ class CampaignStore:
             raise InputError(f"{self.folder}: another campaign is running in this folder") from None
         return fh
 
+    @_mapped("record the campaign in the store", decode=True)
     def _adopt(self, fp: str, restart: bool, meta: dict[str, str], source: str) -> None:
         old = self.meta().get("fingerprint")
         if old is not None and old != fp:
@@ -242,18 +360,21 @@ class CampaignStore:
                                   [(k, str(v)) for k, v in items.items()])
             self.conn.execute("COMMIT")
         except BaseException:
-            self.conn.execute("ROLLBACK")
+            self._rollback()
             raise
 
+    @_mapped("read the campaign store", decode=True)
     def meta(self) -> dict[str, str]:
         return dict(self.conn.execute("SELECT key, value FROM meta").fetchall())
 
+    @_mapped("read the campaign store", decode=True)
     def meta_value(self, key: str) -> str | None:
         row = self.conn.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
         return row[0] if row else None
 
     # --- runs --------------------------------------------------------------------------
 
+    @_mapped("record the planned runs in the store")
     def add_runs(self, runs: Iterable[Any]) -> None:
         """Insert the planned runs (objects with key, seq, row, noise, replicate, seed, levels, overrides).
 
@@ -267,10 +388,12 @@ class CampaignStore:
             "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", rows)
         self.conn.execute("COMMIT")
 
+    @_mapped("record a run's start in the store")
     def mark_running(self, key: str) -> None:
         self.conn.execute("UPDATE runs SET status = 'running', attempts = attempts + 1, started = ? "
                           "WHERE key = ?", (time.time(), key))
 
+    @_mapped("record a finished run in the store")
     def finish(self, key: str, status: str, summary: dict[str, Any] | None = None, error: str | None = None,
                wall_s: float | None = None) -> None:
         """Record a finished run; committed (durably) before this returns."""
@@ -280,11 +403,15 @@ class CampaignStore:
             "UPDATE runs SET status = ?, summary = ?, error = ?, wall_s = ?, finished = ? WHERE key = ?",
             (status, None if summary is None else _json_safe(summary), error, wall_s, time.time(), key))
 
+    @_mapped("read the campaign store", decode=True)
     def runs(self, *, confirmation: bool = False) -> list[StoredRun]:
         """The design's runs, in campaign order; with ``confirmation``, the confirmation runs (row 0) instead."""
+        return self._read_runs("row = 0" if confirmation else "row > 0")
+
+    def _read_runs(self, where: str) -> list[StoredRun]:
         cur = self.conn.execute(
             "SELECT key, seq, row, noise, replicate, seed, levels, overrides, status, summary, error, attempts, "
-            f"wall_s FROM runs WHERE {'row = 0' if confirmation else 'row > 0'} ORDER BY seq")
+            f"wall_s FROM runs WHERE {where} ORDER BY seq")
         out = []
         for (key, seq, row, noise, rep, seed, levels, overrides, status, summary, error, attempts,
              wall_s) in cur.fetchall():
@@ -293,9 +420,11 @@ class CampaignStore:
                                  wall_s))
         return out
 
+    @_mapped("read the campaign store")
     def done_keys(self) -> set[str]:
         return {k for (k,) in self.conn.execute("SELECT key FROM runs WHERE status = 'done' AND row > 0")}
 
+    @_mapped("read the campaign store")
     def counts(self) -> dict[str, int]:
         return dict(self.conn.execute("SELECT status, COUNT(*) FROM runs WHERE row > 0 GROUP BY status").fetchall())
 
@@ -307,6 +436,7 @@ class CampaignStore:
                 return r
         return None
 
+    @_mapped("record a re-run in the store")
     def rerun(self, key: str) -> None:
         """Set a run back to ``pending``; its finished record is kept in ``run_history`` (and its
         measurements, which belong to that attempt)."""
@@ -323,15 +453,17 @@ class CampaignStore:
                               (key,))
             self.conn.execute("COMMIT")
         except BaseException:
-            self.conn.execute("ROLLBACK")
+            self._rollback()
             raise
 
+    @_mapped("read the campaign store", decode=True)
     def history(self) -> list[dict[str, Any]]:
         cur = self.conn.execute("SELECT key, attempt, status, summary, error, wall_s, archived_utc FROM run_history "
                                 "ORDER BY rowid")
         return [{"key": k, "attempt": a, "status": s, "summary": None if sm is None else json.loads(sm),
                  "error": e, "wall_s": w, "archived_utc": t} for k, a, s, sm, e, w, t in cur.fetchall()]
 
+    @_mapped("record measurements in the store")
     def add_measurements(self, entries: list[tuple[str, dict[str, tuple[float, str]]]], *, user: str, how: str,
                          correct: bool = False, entered_utc: str | None = None) -> list[Measurement]:
         """Record measured values, ``[(run key, {name: (value, text as entered)}), ...]``, in one transaction.
@@ -351,7 +483,7 @@ class CampaignStore:
             self.conn.execute("COMMIT")
             return out
         except BaseException:
-            self.conn.execute("ROLLBACK")
+            self._rollback()
             raise
 
     def _add(self, key: str, values: dict[str, tuple[float, str]], user: str, how: str, correct: bool,
@@ -386,12 +518,14 @@ class CampaignStore:
         keys = [k for (k,) in self.conn.execute("SELECT key FROM runs WHERE row > 0 ORDER BY seq")]
         return f"{keys[0]} to {keys[-1]}" if keys else "none"
 
+    @_mapped("read the campaign store", decode=True)
     def measurements(self, *, all_attempts: bool = True) -> list[Measurement]:
         """Every entry (originals and corrections), oldest first."""
         cur = self.conn.execute("SELECT id, key, attempt, name, value, entered, user, entered_utc, how, corrects "
                                 "FROM measurements ORDER BY id")
         return [Measurement(*row) for row in cur.fetchall()]
 
+    @_mapped("read the campaign store")
     def current_values(self) -> dict[str, dict[str, float]]:
         """run key -> response name -> the latest value entered for the run's current attempt."""
         cur = self.conn.execute(
@@ -424,7 +558,10 @@ def read_store(folder: str | os.PathLike[str]) -> list[StoredRun]:
     path = Path(folder) / STORE_NAME
     if not path.exists():
         raise FileInputError(f"{path}: no campaign store here")
-    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+    try:
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+    except sqlite3.Error as exc:
+        raise store_error(path, exc, "open the campaign store") from None
     try:
         cur = conn.execute(
             "SELECT key, seq, row, noise, replicate, seed, levels, overrides, status, summary, error, attempts, "
@@ -432,6 +569,8 @@ def read_store(folder: str | os.PathLike[str]) -> list[StoredRun]:
         return [StoredRun(k, s, r, n, rep, seed, json.loads(lv), json.loads(ov), st,
                           None if sm is None else json.loads(sm), er, at, w)
                 for (k, s, r, n, rep, seed, lv, ov, st, sm, er, at, w) in cur.fetchall()]
+    except (sqlite3.Error, ValueError, TypeError) as exc:
+        raise store_error(path, exc, "read the campaign store") from None
     finally:
         conn.close()
 
