@@ -16,14 +16,18 @@ machine excepted).  ``out_dir`` must be new, empty or an earlier run's folder.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import signal
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping
 
 from ..backends import Backend, RunOptions, RunResult, dispatch, effective_capabilities, get_backend
-from ..errors import BackendError
+from ..backends.base import StopRequest
+from ..errors import BackendError, Interrupted, Terminated
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..limits import LimitReport
@@ -129,24 +133,106 @@ def write_run_files(out_dir: str | Path, recipe: "Recipe", result: RunResult, pl
     return files
 
 
-def _with_timeout(fn: Callable[[], RunResult], timeout_s: float | None, name: str) -> RunResult:
-    if timeout_s is None:
-        return fn()
+#: how long a backend told to stop (timeout, SIGTERM, Ctrl-C) has to stop the machine and return [s]
+#: (an upper bound: it returns as soon as the backend has; the grbl stop takes at most its hold_wait_s)
+STOP_WAIT_S = 30.0
+
+
+@contextlib.contextmanager
+def _signals_noted(signalled: list[int]) -> Iterator[None]:
+    """SIGTERM (and SIGINT, when Python's default handles it) noted in ``signalled`` instead of acting.
+
+    Installed for the duration of a run that moves hardware, in the main
+    thread only (elsewhere signals cannot be handled).  The handler raises
+    nothing: an exception raised into ``Thread.join`` can leave the thread
+    marked as ended while it runs (CPython gh-90882), and the caller, waiting
+    in short slices, turns the note into the stop.  A further signal once one
+    is noted is ignored, so a second Ctrl-C cannot cut the feed hold short.
+    The previous handlers are put back.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if not signalled:
+            signalled.append(signum)
+
+    previous: dict[int, Any] = {}
+    for sig, ours in ((signal.SIGTERM, lambda h: h is not signal.SIG_IGN),
+                      (signal.SIGINT, lambda h: h is signal.default_int_handler)):
+        if ours(signal.getsignal(sig)):
+            previous[sig] = signal.signal(sig, on_signal)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _join(th: threading.Thread, timeout_s: float | None, signalled: list[int] | None = None) -> bool:
+    """Wait for ``th`` (None: for ever) in short slices, until it ends or a signal is noted; True if it ended."""
+    end = None if timeout_s is None else time.monotonic() + timeout_s
+    while th.is_alive() and not signalled:
+        left = 0.25 if end is None else min(0.25, end - time.monotonic())
+        if left <= 0:
+            break
+        th.join(left)
+    return not th.is_alive()
+
+
+def _guarded(fn: Callable[[StopRequest], RunResult], name: str, timeout_s: float | None,
+             moves_hardware: bool) -> RunResult:
+    """Run ``fn(stop)``; on its timeout, SIGTERM or Ctrl-C, tell the backend to stop and wait for it.
+
+    A run that neither moves hardware nor has a timeout runs here, in this
+    thread.  Otherwise it runs in a worker thread while this one waits: at the
+    timeout, or when SIGTERM or Ctrl-C comes (a run that moves hardware,
+    :func:`_signals_noted`), ``stop`` is set, the backend stops the machine
+    (grbl: feed hold and soft reset; ur: the dashboard's ``stop``) and the
+    worker is joined, at most :data:`STOP_WAIT_S` (a backend that moves no
+    hardware is not waited for).  Then :class:`BackendError` (timeout, exit 1),
+    :class:`Terminated` (SIGTERM, exit 143) or :class:`Interrupted` (Ctrl-C,
+    exit 130), each saying what the backend did.
+    """
+    stop = StopRequest()
+    if timeout_s is None and not moves_hardware:
+        return fn(stop)
     box: dict[str, Any] = {}
 
     def target() -> None:
         try:
-            box["result"] = fn()
+            box["result"] = fn(stop)
         except BaseException as exc:  # noqa: BLE001 - handed to the caller
             box["error"] = exc
 
-    # a thread cannot be killed: on timeout it is abandoned (daemon); campaign workers are processes
-    # that the campaign kills instead
+    # daemon: a backend deaf to the stop request does not keep the process alive past STOP_WAIT_S
     th = threading.Thread(target=target, name=f"finplan-run-{name}", daemon=True)
-    th.start()
-    th.join(timeout_s)
-    if th.is_alive():
-        raise BackendError(f"backend '{name}' timed out after {timeout_s:g} s")
+
+    def how_it_stopped() -> str:
+        """``; <what the backend did>`` once it stopped (a backend that moves no hardware is not waited for)."""
+        if not moves_hardware:
+            return ""
+        if not _join(th, STOP_WAIT_S):
+            return f"; backend '{name}' did not stop within {STOP_WAIT_S:g} s of being told to"
+        error = box.get("error")
+        return "; " + (" ".join(str(error).split()) if error is not None else f"backend '{name}' had finished")
+
+    signalled: list[int] = []
+    with (_signals_noted(signalled) if moves_hardware else contextlib.nullcontext()):
+        th.start()
+        try:
+            ended = _join(th, timeout_s, signalled)
+        except KeyboardInterrupt:  # Ctrl-C where SIGINT is not ours (another handler raised it)
+            signalled.append(signal.SIGINT)
+            ended = False
+        if signalled:
+            kind = Terminated if signalled[0] == signal.SIGTERM else Interrupted
+            stop.request(str(kind()))  # "terminated (SIGTERM)", "interrupted"
+            raise kind(f"{kind()}{how_it_stopped()}")
+        if not ended:
+            stop.request(f"timed out after {timeout_s:g} s")
+            raise BackendError(f"backend '{name}' timed out after {timeout_s:g} s{how_it_stopped()}")
     if "error" in box:
         raise box["error"]
     return box["result"]
@@ -167,6 +253,14 @@ def run_recipe(recipe: "Recipe", backend: BackendRef = "sim", out_dir: str | Pat
     be new, empty or a finplan run folder, which the run replaces whole
     (:func:`~finplan.campaign.folders.check_run_folder`, before any work;
     :class:`~finplan.errors.OutputPathError` otherwise).
+
+    A run that moves hardware, or has a timeout, runs in a worker thread; at
+    the timeout, or on SIGTERM or Ctrl-C during a hardware run (handled
+    while it runs, main thread only), the backend is told to stop
+    (``options.stop``: feed hold and reset, the robot program's stop) and
+    waited for before this returns: :class:`~finplan.errors.BackendError`
+    (timeout), :class:`~finplan.errors.Terminated` (SIGTERM, exit 143) or
+    :class:`~finplan.errors.Interrupted` (Ctrl-C, exit 130).
 
     ``plot``: a picture file (``.png``) of the run's views as panels of one
     figure (:func:`finplan.plots.run.run_figure`); its extension is checked
@@ -191,12 +285,17 @@ def run_recipe(recipe: "Recipe", backend: BackendRef = "sim", out_dir: str | Pat
     report = enforce_limits(the_plan)
     opts = RunOptions(out_dir=None if out_dir is None else Path(out_dir), execute=execute, port=port,
                       timeout_s=timeout_s, extra=dict(extra or {}), progress=progress)
+    moves_hardware = effective_capabilities(be, opts).moves_hardware
     # the run's files go to a temporary sibling folder, put in place whole once the run succeeded (D15)
     stage = None if out_dir is None else new_stage(out_dir)
     opts = staged(opts, stage)
     t0 = time.perf_counter()
+
+    def go(stop: StopRequest) -> RunResult:
+        return dispatch(the_plan, be, dataclasses.replace(opts, stop=stop), check=lambda p: report)
+
     try:
-        result = _with_timeout(lambda: dispatch(the_plan, be, opts, check=lambda p: report), timeout_s, name)
+        result = _guarded(go, name, timeout_s, moves_hardware)
     except BaseException as exc:
         failed_run(exc, stage, out_dir)
         raise
