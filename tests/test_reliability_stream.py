@@ -308,3 +308,55 @@ def test_the_bound_is_127_and_is_reached():
     with GrblEmulator(line_time_s=0.01) as emu:  # grbl 1.1: 128 bytes
         res = stream_text(text, emu.url, **FAST)
     assert res.max_fill_bytes == 127 and emu.max_fill <= 127 and not emu.overflowed
+
+
+# --- D2: a campaign's timeout stops a hardware run the same way ----------------------------------------------
+
+
+class StopAwareHardware:
+    """A hardware backend whose ``fake_hang`` runs go on until told to stop (``options.stop``).
+
+    Told to stop, it notes why in ``stopped.txt`` beside its run folder (as a real backend would send its feed
+    hold) and fails; killed instead, it notes nothing.
+    """
+
+    name = "stop-aware"
+    version = "1"
+
+    @property
+    def capabilities(self):
+        from finplan.backends.base import Capabilities
+
+        return Capabilities(stream=True, moves_hardware=True)
+
+    def run(self, plan, options):
+        from pathlib import Path
+
+        from campaign_fakes import FakeBackend
+
+        hang_s = plan.recipe.process.gains.get("fake_hang")
+        if hang_s:
+            end = time.monotonic() + hang_s
+            while time.monotonic() < end:
+                stop = getattr(options, "stop", None)
+                if stop is not None and stop.is_set():
+                    with open(Path(options.out_dir).parent / "stopped.txt", "a") as fh:
+                        fh.write(f"{stop.reason}\n")
+                    raise BackendError("stopped on request")
+                time.sleep(0.02)
+        return FakeBackend().run(plan, options)
+
+
+def test_a_campaign_timeout_stops_a_hardware_run_instead_of_killing_it(tmp_path):
+    from campaign_fakes import fake_plan
+    from finplan.campaign.runner import run_campaign
+
+    factors = {"feed": {"key": "motion.feed_mm_s", "levels": [12.5, 25]},
+               "mode": {"ok": {"process.gains": {}}, "hang": {"process.gains": {"fake_hang": 120}}}}
+    r = recipe_from_dict({"name": "camp", "surface": str(SURFACES / "die.json"), "machine": {"max_feed_mm_s": 50},
+                          "experiment": {"array": "L4", "response": "ra_um", "goal": "smaller", "factors": factors}})
+    res = run_campaign(r, tmp_path / "c", StopAwareHardware, planner=fake_plan, executor="local", jobs=1,
+                       execute=True, timeout_s=3.0)
+    assert res.counts == {"done": 2, "timeout": 2}, [x.error for x in res.failed]
+    notes = [p.read_text() for p in (tmp_path / "c").rglob("stopped.txt")]
+    assert "".join(notes).splitlines() == ["terminated (SIGTERM)"] * 2, notes

@@ -72,6 +72,12 @@ def _watch_parent(period_s: float = 0.5) -> None:
         while True:
             time.sleep(period_s)
             if os.getppid() != parent:
+                # SIGTERM to itself first: a run that moves hardware stops the machine on it (feed hold and
+                # reset, the robot program's stop) and ends the process; anything else dies at once
+                from .single import STOP_WAIT_S
+
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(STOP_WAIT_S + 5.0)
                 os._exit(1)
 
     threading.Thread(target=watch, name="finplan-parent-watch", daemon=True).start()
@@ -109,7 +115,10 @@ def _worker_main(conn: Any) -> None:
                 conn.send(("started", task.key))
             except (BrokenPipeError, OSError):
                 return
-            message = ("outcome", execute_task(task))
+            try:
+                message = ("outcome", execute_task(task))
+            except KeyboardInterrupt:  # SIGTERM in a run that moves hardware: the machine was stopped first
+                return
         try:
             conn.send(message)
         except (BrokenPipeError, OSError):  # the campaign is gone (killed): nothing to report to
@@ -156,7 +165,14 @@ class _Worker:
 
     def stop(self, kill: bool = False) -> None:
         if kill:
-            self.proc.kill()
+            # SIGTERM first: a run that moves hardware stops the machine on it (feed hold and reset, the robot
+            # program's stop: finplan.campaign.single.run_recipe) and exits; anything else dies at once
+            from .single import STOP_WAIT_S
+
+            self.proc.terminate()
+            self.proc.join(STOP_WAIT_S)
+            if self.proc.is_alive():  # pragma: no cover - deaf to SIGTERM
+                self.proc.kill()
         else:
             try:
                 self.conn.send_bytes(_NONE)
