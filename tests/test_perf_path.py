@@ -141,3 +141,83 @@ def test_console_script_version_loads_no_command_module_and_help_lists_all():
     one = subprocess.run([sys.executable, "-m", "finplan", "path", "--help"], capture_output=True, text=True,
                          timeout=120)
     assert one.returncode == 0 and "generate" in one.stdout and "reach" in one.stdout and "stats" in one.stdout
+
+
+# -- the NURBS evaluator: scipy's NdBSpline bits without importing scipy.interpolate -------------------
+
+def _random_spline(rng, k):
+    ts = []
+    for d in range(2):
+        inner = np.sort(rng.choice(np.round(rng.uniform(0, 1, 6), 3), size=int(rng.integers(0, 7))))
+        ts.append(np.concatenate([np.zeros(k[d] + 1), inner, np.ones(k[d] + 1)]))
+    n = (len(ts[0]) - k[0] - 1, len(ts[1]) - k[1] - 1)
+    return ts, rng.normal(size=n + (int(rng.choice([1, 3, 4])),)) * 10 ** rng.uniform(-3, 3)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_tensor_bspline_is_ndbspline_bit_for_bit(seed):
+    from scipy.interpolate import NdBSpline
+
+    from finplan.geometry.bspline import TensorBSpline
+
+    rng = np.random.default_rng(seed)
+    k = (int(rng.integers(0 if seed else 1, 6)), int(rng.integers(1, 6)))
+    (tu, tv), c = _random_spline(rng, k)
+    xi = rng.uniform(-0.01, 1.01, (5000, 2))  # outside [0, 1]: NaN, as extrapolate=False gives
+    xi[:40] = rng.choice(np.concatenate([tu, tv]), (40, 2))  # on knots, repeated ones included
+    xi[40:45, 0] = np.nan
+    ref = NdBSpline((tu, tv), c, k, extrapolate=False)
+    mine = TensorBSpline((tu, tv), c, k)
+    got = mine.evaluate3(xi)
+    want = (ref(xi), ref(xi, nu=(1, 0)), ref(xi, nu=(0, 1)))
+    for g, w in zip(got, want):
+        assert g.dtype == w.dtype and g.shape == w.shape and np.array_equal(g, w, equal_nan=True)
+    # called as NdBSpline is, in NurbsSurface.derivatives' order (the memo) and out of it
+    for nu in (None, (1, 0), (0, 1), (0, 1), None):
+        assert np.array_equal(mine(xi, nu=nu), ref(xi, nu=nu), equal_nan=True)
+
+
+def test_tensor_bspline_memo_sees_a_changed_array():
+    from scipy.interpolate import NdBSpline
+
+    from finplan.geometry.bspline import TensorBSpline
+
+    rng = np.random.default_rng(7)
+    (tu, tv), c = _random_spline(rng, (3, 2))
+    ref = NdBSpline((tu, tv), c, (3, 2), extrapolate=False)
+    mine = TensorBSpline((tu, tv), c, (3, 2))
+    xi = rng.uniform(0, 1, (100, 2))
+    mine(xi)
+    xi[:] = rng.uniform(0, 1, (100, 2))  # the same object, new values
+    assert np.array_equal(mine(xi, nu=(1, 0)), ref(xi, nu=(1, 0)))
+
+
+def test_nurbs_surfaces_plan_without_scipy_interpolate():
+    """``path generate`` on the NURBS die imports no scipy.interpolate (0.3-0.7 s of its start-up)."""
+    code = ("import sys, warnings; warnings.simplefilter('ignore')\n"
+            "from finplan.planning import plan\nfrom finplan.recipe import load_recipe\n"
+            f"plan(load_recipe({str(ROOT / 'recipes' / 'die-hilbert5.yaml')!r}, ['path.order=3']))\n"
+            "print('scipy.interpolate' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
+    assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_pchip_is_scipys_bit_for_bit(seed):
+    from scipy.interpolate import PchipInterpolator as Ref
+
+    from finplan.pchip import PchipInterpolator
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 60))
+    x = np.cumsum(rng.uniform(0.01, 3.0, n)) * 10 ** rng.uniform(-3, 3)
+    kind = seed % 4
+    y = (np.cumsum(rng.uniform(0, 2, n)) if kind == 0 else rng.normal(size=n) if kind == 1
+         else np.round(rng.normal(size=n), 1) if kind == 2 else np.repeat(rng.normal(size=(n + 1) // 2), 2)[:n])
+    q = np.concatenate([rng.uniform(x[0] - 1, x[-1] + 1, 3000), x, [np.nan, x[0], x[-1]]])
+    want = Ref(x, y)(q)
+    got = PchipInterpolator(x, y)(q)
+    assert got.shape == want.shape and np.array_equal(got, want, equal_nan=True)
+    assert np.array_equal(PchipInterpolator(x, y)(q[5]), Ref(x, y)(q[5]))
+    with pytest.raises(ValueError):
+        PchipInterpolator(x[::-1], y)

@@ -1,4 +1,4 @@
-"""B-spline and NURBS surfaces, evaluated vectorised with scipy's ``NdBSpline``.
+"""B-spline and NURBS surfaces, evaluated vectorised as scipy's ``NdBSpline`` (:mod:`.bspline`).
 
 The surface (seed 000: ``Q(u, v) = sum_i sum_j B_ij N_i,k(u) M_j,l(v)``; with
 weights it is the rational form) is evaluated on homogeneous control points
@@ -134,7 +134,7 @@ class NurbsSurface(Surface):
 
     def __init__(self, degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, control_points_mm: Any,
                  weights: Any = None, *, source: str = "", flip_normals: bool | None = None) -> None:
-        from scipy.interpolate import NdBSpline
+        from .bspline import TensorBSpline  # scipy's NdBSpline bit for bit, without importing scipy.interpolate
 
         self.source = source
         ku, kv, net, w = validate_net(degree_u, degree_v, knots_u, knots_v, control_points_mm, weights,
@@ -154,7 +154,7 @@ class NurbsSurface(Surface):
         # the surface is unchanged by scaling every weight; a power of two keeps each value's bits
         ws = w if 2.0 ** -64 <= w.max() <= 2.0 ** 64 else np.ldexp(w, -int(np.frexp(w.max())[1]))
         homog = np.concatenate([net * ws[..., None], ws[..., None]], axis=2)
-        self._spline = NdBSpline((ku, kv), homog, (self.degree_u, self.degree_v), extrapolate=False)
+        self._spline = TensorBSpline((ku, kv), homog, (self.degree_u, self.degree_v))
         self._sign = 1.0
         if flip_normals is None:
             mid = self._raw_normal(np.array([0.5]), np.array([0.5]))[0]

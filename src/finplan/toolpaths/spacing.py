@@ -89,7 +89,7 @@ class LengthMap:
         monotone like linear interpolation and follows a stretch that varies across the
         region (a speed vanishing at an edge) to ~1e-6 where linear pieces miss by ~1e-3.
         """
-        from scipy.interpolate import PchipInterpolator
+        from ..pchip import PchipInterpolator  # scipy's bit for bit, without importing scipy.interpolate
 
         q = np.clip(np.asarray(f, float), 0.0, 1.0) * self.total_mm
         if np.all(np.diff(self.s_mm) > 0):

@@ -1,0 +1,146 @@
+"""A bivariate tensor-product B-spline with the bits of scipy's ``NdBSpline``, without importing scipy.interpolate.
+
+:class:`TensorBSpline` is called as ``NdBSpline`` is (``spline(xi, nu=(du, dv))``, ``xi`` of shape (n, 2))
+and returns the same floats bit for bit: numpy repeats scipy's arithmetic in scipy's order for a block
+of points at a time (``_find_interval``; ``_deBoor_D`` with its standard and derivative recursions,
+including its quirk of zeroing ``h[m]`` at a repeated knot; the products of the basis values summed
+over the (k+1)^2 coefficients in C order), all elementwise IEEE double operations.  Importing
+``scipy.interpolate`` costs 0.3 s of CPU (0.6 s and more on a loaded machine) of a command's start-up,
+most of ``finplan path generate``'s imports on a NURBS surface.
+
+``NurbsSurface.derivatives`` asks for the value, then ``nu=(1, 0)``, then ``nu=(0, 1)`` at the same
+parameters: the first call computes all three, sharing the basis values, and the next two return them
+(only for the very same, unchanged ``xi`` array).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["TensorBSpline"]
+
+
+#: points per block of the numpy evaluation (its temporaries, about 40 (n,) and (n, C) arrays, stay in the cache)
+BLOCK = 8192
+
+
+def _standard_step(t: np.ndarray, x: np.ndarray, ell: np.ndarray, j: int, hh: list) -> list:
+    """One standard de Boor iteration ``j`` (of scipy's ``_deBoor_D``) from the j previous values ``hh``."""
+    h = [np.zeros_like(x)] + [np.zeros_like(x)] * j
+    for n in range(1, j + 1):
+        xb, xa = t.take(ell + n), t.take(ell + n - j)
+        eq = xb == xa
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = hh[n - 1] / (xb - xa)
+        h[n - 1] = np.where(eq, h[n - 1], h[n - 1] + w * (xb - x))
+        h[n] = np.where(eq, 0.0, w * (x - xa))
+    return h
+
+
+def _basis_pair(t: np.ndarray, x: np.ndarray, k: int, ell: np.ndarray) -> tuple[list, list]:
+    """:func:`_de_boor_pair` for every point at once: the k + 1 basis values and first derivatives, (n,) each.
+
+    The same operations in the same order per point (numpy's elementwise arithmetic is IEEE double, as
+    scipy's C loop is); ``np.where`` takes the branch scipy takes where two knots coincide.
+    """
+    h = [np.ones_like(x)]
+    for j in range(1, k):
+        h = _standard_step(t, x, ell, j, h)
+    if k == 0:
+        return h, [np.zeros_like(x)]
+    val = _standard_step(t, x, ell, k, h)
+    der = [np.zeros_like(x)] + list(h[1:k]) + [np.zeros_like(x)]
+    for n in range(1, k + 1):
+        xb, xa = t.take(ell + n), t.take(ell + n - k)
+        eq = xb == xa
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w1 = k * h[n - 1] / (xb - xa)
+        der[n - 1] = np.where(eq, der[n - 1], der[n - 1] - w1)
+        der[n] = np.where(eq, der[n], w1)
+        der[1] = np.where(eq, 0.0, der[1])  # sic: scipy's derivative recursion zeroes h[m], m = 1
+    return val, der
+
+
+def _interval(t: np.ndarray, k: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's ``_find_interval`` for every point: (ell, inside); ``ell`` is k where ``x`` is outside or NaN."""
+    n = len(t) - k - 1
+    inside = (x >= t[k]) & (x <= t[n])
+    ell = np.clip(np.searchsorted(t, x, side="right") - 1, k, n - 1)
+    return np.where(inside, ell, k), inside
+
+
+def _evaluate3_numpy(xi, tu, tv, ku, kv, nv, c, out, out_u, out_v):
+    x, y = xi[:, 0], xi[:, 1]
+    iu, in_u = _interval(tu, ku, x)
+    iv, in_v = _interval(tv, kv, y)
+    xs, ys = np.where(in_u, x, tu[ku]), np.where(in_v, y, tv[kv])
+    bu, bu1 = _basis_pair(tu, xs, ku, iu)
+    bv, bv1 = _basis_pair(tv, ys, kv, iv)
+    out[:] = 0.0
+    out_u[:] = 0.0
+    out_v[:] = 0.0
+    for a in range(ku + 1):
+        base = (iu - ku + a) * nv + iv - kv
+        for b in range(kv + 1):
+            g = c.take(base + b, axis=0)
+            out += g * (bu[a] * bv[b])[:, None]
+            out_u += g * (bu1[a] * bv[b])[:, None]
+            out_v += g * (bu[a] * bv1[b])[:, None]
+    bad = ~(in_u & in_v)
+    if bad.any():
+        out[bad] = out_u[bad] = out_v[bad] = np.nan
+
+
+class TensorBSpline:
+    """``NdBSpline((tu, tv), c, (ku, kv), extrapolate=False)`` for 2 parameters, the same values bit for bit.
+
+    Parameters
+    ----------
+    knots : (tu, tv) float arrays - knot vectors.
+    c : (nu, nv, C) float - coefficients (C trailing values per coefficient, e.g. homogeneous x, y, z, w).
+    degrees : (ku, kv) - the degrees.
+    """
+
+    def __init__(self, knots: tuple[Any, Any], c: Any, degrees: tuple[int, int]) -> None:
+        self.tu = np.ascontiguousarray(knots[0], dtype=np.float64)
+        self.tv = np.ascontiguousarray(knots[1], dtype=np.float64)
+        c = np.asarray(c, dtype=np.float64)
+        if c.ndim != 3:
+            raise ValueError(f"TensorBSpline needs (nu, nv, C) coefficients, got shape {c.shape}")
+        self.shape = c.shape
+        self.c = np.ascontiguousarray(c.reshape(c.shape[0] * c.shape[1], c.shape[2]))
+        self.ku, self.kv = int(degrees[0]), int(degrees[1])
+        self._memo: tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]] | None = None
+
+    def evaluate3(self, xi: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(S, S_u, S_v)``, each (n, C): the value and the first partials at the parameters ``xi`` (n, 2).
+
+        NaN where a parameter is NaN or outside the knot domain (scipy's ``extrapolate=False``).
+        """
+        xi = np.ascontiguousarray(xi, dtype=np.float64)
+        if xi.ndim != 2 or xi.shape[1] != 2:
+            raise ValueError(f"parameters must have shape (n, 2), got {xi.shape}")
+        n, nc = len(xi), self.shape[2]
+        out, out_u, out_v = np.empty((n, nc)), np.empty((n, nc)), np.empty((n, nc))
+        for a in range(0, n, BLOCK):
+            b = min(a + BLOCK, n)
+            _evaluate3_numpy(xi[a:b], self.tu, self.tv, self.ku, self.kv, self.shape[1], self.c,
+                             out[a:b], out_u[a:b], out_v[a:b])
+        return out, out_u, out_v
+
+    def __call__(self, xi: Any, nu: Any = None) -> np.ndarray:
+        """The spline (``nu`` None or (0, 0)) or a first partial (``nu`` (1, 0) or (0, 1)) at ``xi`` (n, 2)."""
+        which = (0, 0) if nu is None else tuple(int(v) for v in nu)
+        if which not in ((0, 0), (1, 0), (0, 1)):
+            raise ValueError(f"nu must be (0, 0), (1, 0) or (0, 1), got {nu}")
+        k = {(0, 0): 0, (1, 0): 1, (0, 1): 2}[which]
+        memo = self._memo
+        if memo is not None and memo[0] is xi and np.array_equal(memo[1], xi):
+            if k == 2:
+                self._memo = None  # the last of the three
+            return memo[2][k]
+        res = self.evaluate3(xi)
+        self._memo = (xi, np.array(xi, copy=True), res) if isinstance(xi, np.ndarray) and k == 0 else None
+        return res[k]
