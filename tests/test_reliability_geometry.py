@@ -352,3 +352,29 @@ def test_a_path_within_the_cap_still_plans(tmp_path, cli):
                                       "--set", "path.stepover_mm=0.5")
     assert code == 0, err
     assert out_csv.exists() and runtime == []
+
+
+def test_hilbert_links_in_a_polygon_are_sampled_by_their_own_length(tmp_path, monkeypatch):
+    """A U-shaped region: a few links jump the notch. Every link used to be sampled at the longest jump's rate
+    (16 x its cells), 8^order work: order 9 took 116 s, order 10 about 15 min; now order 10 takes seconds."""
+    import finplan.toolpaths.region as region
+    from finplan.geometry import load_surface
+    from finplan.recipe import PathSpec, RegionSpec, ToolSpec
+    from finplan.toolpaths import generate_toolpath
+    from finplan.toolpaths.hilbert import LINK_SAMPLES_PER_CELL
+
+    (tmp_path / "plate.yaml").write_text("kind: plane\nsize_mm: [100, 100]\n")
+    u_shape = [[-45, -45], [45, -45], [45, 45], [30, 45], [30, -30], [-30, -30], [-30, 45], [-45, 45]]
+    sampled = []
+    original = region.segments_inside
+
+    def counting(chart, p, q, samples):
+        sampled.append(len(p) * (samples - 1))
+        return original(chart, p, q, samples)
+
+    monkeypatch.setattr(region, "segments_inside", counting)
+    tp = generate_toolpath(load_surface(tmp_path / "plate.yaml"),
+                           PathSpec(pattern="hilbert", order=6, region=RegionSpec(polygon_mm=u_shape)), ToolSpec())
+    cells = 4 ** 6
+    # links of one cell each, a few notch jumps, and the neighbour graph's two links per cell
+    assert tp.n > 1000 and sum(sampled) <= LINK_SAMPLES_PER_CELL * 4 * cells, sum(sampled)

@@ -187,8 +187,12 @@ def link_inside(chart, cells: IntArray, ac: np.ndarray, bc: np.ndarray, order: i
     pts = np.column_stack([ac[cells[:, 0]], bc[cells[:, 1]]])
     if len(cells) < 2:
         return pts
-    steps = np.abs(np.diff(cells, axis=0)).sum(axis=1)
-    ok = segments_inside(chart, pts[:-1], pts[1:], LINK_SAMPLES_PER_CELL * np.maximum(steps, 1).max())
+    # each link sampled by its own length: sampling all at the longest jump's rate cost 8^order
+    steps = np.maximum(np.abs(np.diff(cells, axis=0)).sum(axis=1), 1)
+    ok = np.ones(len(steps), dtype=bool)
+    for st in np.unique(steps):
+        sel = np.flatnonzero(steps == st)
+        ok[sel] = segments_inside(chart, pts[sel], pts[sel + 1], LINK_SAMPLES_PER_CELL * int(st))
     if ok.all():
         return pts
     # graph of kept cells: 4-neighbours whose centre-to-centre link stays inside

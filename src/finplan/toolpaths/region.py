@@ -100,7 +100,13 @@ class Chart:
         return [self.polygon, *self.holes]
 
     def probe(self, n: int = 33) -> ChartProbe:
-        """Stretch and curvature of the mapping on an ``n`` x ``n`` grid over the region box."""
+        """Stretch and curvature of the mapping on an ``n`` x ``n`` grid over the region box (measured once)."""
+        probes = self.__dict__.setdefault("_probes", {})
+        if n not in probes:
+            probes[n] = self._measure_probe(n)
+        return probes[n]
+
+    def _measure_probe(self, n: int) -> ChartProbe:
         (a0, b0), (a1, b1) = self.box
         a, b = np.meshgrid(np.linspace(a0, a1, n), np.linspace(b0, b1, n), indexing="ij")
         s = self.sample_loose(np.column_stack([a.ravel(), b.ravel()]))
