@@ -206,15 +206,16 @@ def test_store_is_locked_against_a_second_campaign(tmp_path):
             CampaignStore(tmp_path, "abc")
 
 
-def test_limit_violation_fails_the_run_and_sends_nothing(tmp_path):
+def test_limit_violation_of_a_plan_refuses_the_campaign_and_sends_nothing(tmp_path):
+    # every variant's plan is checked against machine: before the first run (issue 16, D14): the runs at
+    # 37.5 mm/s refuse the whole campaign, nothing is sent, no store is made
     r = make_recipe()
     r = r.with_overrides({"machine.max_feed_mm_s": 30.0})
     HardwareBackend.sent.clear()
-    res = run_campaign(r, tmp_path / "c", HardwareBackend, planner=fake_plan, executor="inline", execute=True)
-    bad = [x for x in res.runs if x.status == "failed"]
-    assert len(bad) == 3 and all("feed 37.5 mm/s at path point" in x.error and "machine.max_feed_mm_s 30" in x.error
-                                 for x in bad)
-    assert len(HardwareBackend.sent) == 6 and res.counts == {"done": 6, "failed": 3}
+    with pytest.raises(LimitError, match=r"feed 37\.5 mm/s at path point .*machine\.max_feed_mm_s 30.*\(run 3: "
+                                         r".*runs 5, 7 are invalid too\); no run was started"):
+        run_campaign(r, tmp_path / "c", HardwareBackend, planner=fake_plan, executor="inline", execute=True)
+    assert HardwareBackend.sent == [] and not (tmp_path / "c").exists()
 
 
 def test_hardware_backend_needs_execute(tmp_path):

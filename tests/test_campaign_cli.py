@@ -166,20 +166,39 @@ def test_bad_input_exit_2_nothing_written(cli, tmp_path):
     assert not out.exists()
 
 
-def test_failed_runs_exit_1_and_are_retried(site, cli, tmp_path):
+def test_failed_runs_exit_1_and_are_retried(cli, tmp_path):
+    out = tmp_path / "camp"
+    # a failure only the run itself finds: the 3 mm level carries an integral gain that makes the force loop
+    # diverge (SimulationDivergedError, a failure of the work); those runs fail, the others complete.  (A
+    # machine limit the planned path breaks is no longer found by the runs: every variant's plan is checked
+    # before the first run, issue 16 D14, see test_a_level_whose_plan_breaks_a_machine_limit_exits_2.)
+    unstable = ["--set", "process.duration_s=0.5", "--set", "experiment.factors.tool_diameter_mm={d4: "
+                "{tool.diameter_mm: 4}, d3: {tool.diameter_mm: 3, process.gains.kfi: 1e11}}"]
+    code, stdout, stderr = cli("taguchi", "run", L18, "--backend", "sim", "-o", out, *CHEAP, *unstable)
+    assert code == 1, stderr
+    failed = [r for r in read_store(out) if r.status == "failed"]
+    n = len(failed)
+    assert 1 <= n <= 9 and all(r.levels["tool_diameter_mm"] == "d3" for r in failed)
+    assert f"{n} of 18 runs did not finish" in stderr and "simulation diverged" in stderr
+    assert f"run {failed[0].key} failed" in stderr
+    assert f"18 runs: {18 - n} done, {n} failed" in stdout
+    assert (out / "results.csv").is_file()
+    code, stdout, _ = cli("taguchi", "run", L18, "--backend", "sim", "-o", out, *CHEAP, *unstable)
+    assert code == 1 and f"({n} run now, {18 - n} done before)" in stdout
+    assert {r.attempts for r in read_store(out) if r.status == "failed"} == {2}
+
+
+def test_a_level_whose_plan_breaks_a_machine_limit_exits_2(site, cli, tmp_path):
     out = tmp_path / "camp"
     # a feed limit only the planned path can break: the zigzag passes reach 37.5 mm/s (runs 9 and 18), the
-    # 0.1-0.2 mm Hilbert moves (corner: stop, 500 mm/s^2) never do; those runs fail (nothing sent), the others complete
+    # 0.1-0.2 mm Hilbert moves (corner: stop, 500 mm/s^2) never do; every variant's plan is checked before the
+    # first run, on any backend: exit 2, nothing run, no store
     code, stdout, stderr = cli("taguchi", "run", L18, "--backend", "example", "-o", out,
                                "--set", "machine.max_feed_mm_s=30")
-    assert code == 1
-    assert "2 of 18 runs did not finish" in stderr and "feed 37.5 mm/s at path point" in stderr
-    assert "exceeds machine.max_feed_mm_s 30" in stderr and "run 9 failed" in stderr and "run 18 failed" in stderr
-    assert "18 runs: 16 done, 2 failed" in stdout
-    assert (out / "results.csv").is_file()
-    code, stdout, _ = cli("taguchi", "run", L18, "--backend", "example", "-o", out, "--set", "machine.max_feed_mm_s=30")
-    assert code == 1 and "(2 run now, 16 done before)" in stdout
-    assert {r.attempts for r in read_store(out) if r.status == "failed"} == {2}
+    assert code == 2 and stderr.count("\n") == 1, stderr
+    assert "feed 37.5 mm/s at path point" in stderr and "exceeds machine.max_feed_mm_s 30" in stderr
+    assert "(run 9: " in stderr and "run 18 is invalid too" in stderr and "no run was started" in stderr
+    assert not out.exists() and "[1/18]" not in stdout
 
 
 def test_a_design_with_an_invalid_run_exits_2_before_any_run(site, cli, tmp_path):

@@ -46,7 +46,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["LimitViolation", "LimitReport", "UncheckedLimitsWarning", "check_limits", "check_constants",
            "check_trajectory",
-           "check_points", "check_program", "enforce_limits", "enforce_trajectory", "exceeds", "has_limits",
+           "check_finite", "check_points", "check_program", "enforce_limits", "enforce_trajectory", "exceeds", "has_limits",
            "unchecked_limits", "warn_unchecked", "LIMIT_RTOL", "LIMIT_NAMES"]
 
 #: relative slack on every limit (a value planned exactly at the limit passes)
@@ -217,12 +217,42 @@ def check_points(points_mm: Any, machine: "MachineSpec", t_s: Any = None,
     return out
 
 
-def check_trajectory(traj: "Trajectory", machine: "MachineSpec") -> list[LimitViolation]:
-    """Feed, tangential acceleration, jerk and workspace of a trajectory."""
+#: the key of a violation of :func:`check_finite` (no machine limit: a value that is no number)
+FINITE_KEY = "finite"
+
+
+def check_finite(traj: "Trajectory") -> list[LimitViolation]:
+    """Positions, orientations, times and feeds of a trajectory that are not finite (NaN or infinite).
+
+    Checked whatever the ``machine:`` section sets: a NaN compares false with every limit, so no
+    other check could see it.  One violation per quantity, at its first bad sample.
+    """
     import numpy as np
 
     out: list[LimitViolation] = []
-    if traj.n == 0:
+    n = traj.n
+    if n == 0:
+        return out
+    t = np.asarray(traj.t_s, float)
+    p = np.asarray(traj.points_mm, float).reshape(n, -1)
+    for quantity, values in (("position", p), ("orientation", traj.quats_wxyz), ("time", t),
+                             ("feed", traj.feed_mm_s)):
+        bad = ~np.isfinite(np.asarray(values, float).reshape(n, -1)).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            out.append(LimitViolation(quantity, float("nan"), float("nan"), "", FINITE_KEY, i,
+                                      tuple(float(c) for c in p[i, :3]), float(t[i]), int(bad.sum()),
+                                      text="not finite (NaN or infinite)"))
+    return out
+
+
+def check_trajectory(traj: "Trajectory", machine: "MachineSpec") -> list[LimitViolation]:
+    """Finiteness (:func:`check_finite`), then feed, tangential acceleration, jerk and workspace of a
+    trajectory; a trajectory with non-finite values gets only those violations."""
+    import numpy as np
+
+    out: list[LimitViolation] = check_finite(traj)
+    if traj.n == 0 or out:
         return out
     t, p = np.asarray(traj.t_s, float), np.asarray(traj.points_mm, float)
     if machine.max_feed_mm_s is not None:
@@ -257,13 +287,16 @@ def _checked(machine: "MachineSpec") -> tuple[str, ...]:
 
 
 def check_constants(recipe: "Recipe", machine: "MachineSpec | None" = None) -> list[LimitViolation]:
-    """The limits a recipe breaks before it is planned: the commanded force and the current it needs
+    """The limits a recipe breaks before it is planned: the commanded forces (``process.force_n`` and
+    ``process.force_start_n``, the command before ``process.step_s``) and the current the larger needs
     (campaigns check every run's recipe with it before the first run starts)."""
     machine = machine or recipe.machine
     force = float(recipe.process.force_n)
+    start = float(getattr(recipe.process, "force_start_n", 0.0) or 0.0)
     found = _constant("force", "N", "machine.max_force_n", force, machine.max_force_n)
+    found += _constant("process.force_start_n", "N", "machine.max_force_n", start, machine.max_force_n)
     if machine.max_current_a is not None and machine.force_constant_n_a:
-        found += _constant("current", "A", "machine.max_current_a", force / machine.force_constant_n_a,
+        found += _constant("current", "A", "machine.max_current_a", max(force, start) / machine.force_constant_n_a,
                            machine.max_current_a)
     return found
 
@@ -278,11 +311,13 @@ def check_limits(plan: "Plan", machine: "MachineSpec | None" = None,
     recipe = plan.recipe
     machine = machine or recipe.machine
     found = check_trajectory(plan.trajectory, machine)
+    checked = _checked(machine)
+    if any(v.key == FINITE_KEY for v in found):  # NaN positions or orientations: nothing else can be checked
+        return LimitReport(checked, tuple(found + check_constants(recipe, machine)))
     if getattr(machine, "kinematics", "cartesian") == "hybrid-bonnet":  # seed 004's machine: its joints
         from .kinematics.hybrid import check_hybrid
 
         found += check_hybrid(plan.trajectory, recipe, machine)
-    checked = _checked(machine)
     if getattr(recipe, "robot", None) is not None:  # the arm: reach, joints, clearance
         from .kinematics.reach import check_robot
 

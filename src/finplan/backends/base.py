@@ -112,6 +112,11 @@ class Backend(Protocol):
     * ``check_recipe(recipe) -> None``: refuse, before planning, a recipe
       this backend cannot run (InputError family); ``finplan run`` and every
       run of ``taguchi run`` (all before the first one starts) call it.
+    * ``check_plan(plan) -> None``: refuse a plan this backend cannot run
+      (the sim backend: too many simulated steps); ``taguchi run`` calls it
+      for every distinct variant's plan before the first run starts.
+    * ``summary_keys``: the keys of every summary it returns; ``taguchi run``
+      refuses an ``experiment.response`` not among them before the first run.
     * ``warm_up() -> None``: import what runs need; a campaign worker calls it
       before its first run's timeout clock starts.
 

@@ -28,6 +28,67 @@ if TYPE_CHECKING:  # pragma: no cover
 TRACE_FLOAT_FORMAT = "%.9g"
 TRACE_PRECISION = 9  # significant digits of TRACE_FLOAT_FORMAT
 
+#: simulated control steps a run may take (duration x process.rate_hz): 4000 s at 1 kHz, 1000 s at 4 kHz
+#: (the longest recipe of recipes/, die-zigzag, takes 506,305)
+MAX_STEPS = 4_000_000
+#: memory a simulated step takes at most, about (the loop's outputs and inputs, removal samples, the trace;
+#: measured: 540 on die-zigzag and seed 004 at 1 kHz, 950 on seed 000 at 4 kHz) [bytes]: MAX_STEPS is
+#: about 4 GB
+BYTES_PER_STEP = 1000
+#: cells of the roughness patch, (process.removal.patch_mm / resolution_um)^2: 2000 x 2000
+MAX_PATCH_CELLS = 4_000_000
+#: memory a patch cell takes, about (height fields, tables, the FFT of the initial field) [bytes]
+BYTES_PER_PATCH_CELL = 200
+
+#: the keys of every summary this backend returns (SPEC.md's, then the extras), what a campaign's
+#: ``experiment.response`` is checked against before the first run
+SUMMARY_KEYS = ("force_mean_n", "force_std_n", "force_pp_n", "force_max_abs_error_n", "overshoot_pct",
+                "delay_time_s", "rise_time_s", "response_time_s", "removal_mean_um", "removal_cv",
+                "sa_before_um", "sa_after_um", "ra_um", "duration_s", "wall_s",
+                "offset_n", "sq_after_um", "ra_x_um", "ra_y_um", "patch_passes", "est_mae_n",
+                "est_max_abs_error_n", "contact_start_s", "force_limit_n", "rate_hz", "steps")
+
+
+def _count(x: float) -> str:
+    return f"{x:,.0f}" if x < 1e15 else f"{x:.3g}"
+
+
+def _about(n_bytes: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n_bytes >= size:
+            return f"about {_count(n_bytes / size) if n_bytes >= 1e3 * size else f'{n_bytes / size:.3g}'} {unit}"
+    return f"about {n_bytes / 1e3:.3g} kB"
+
+
+def check_steps(process: Any, duration_s: float, what: str = "process.duration_s") -> None:
+    """Refuse a simulation of more than :data:`MAX_STEPS` control steps (RecipeError, exit 2).
+
+    duration_s : the simulated time [s] (``process.duration_s``, else the trajectory's); ``what`` names it.
+    """
+    from ..errors import RecipeError
+
+    rate = float(process.rate_hz)
+    steps = float(duration_s) * rate
+    if not steps <= MAX_STEPS:  # NaN and inf included
+        raise RecipeError(f"{what} {duration_s:g} s x process.rate_hz {rate:g} Hz = {_count(steps)} simulated steps "
+                          f"({_about(steps * BYTES_PER_STEP)} of memory), more than the sim backend's "
+                          f"{MAX_STEPS:,} (shorten the run or lower process.rate_hz)")
+
+
+def check_patch(process: Any) -> None:
+    """Refuse a roughness patch of more than :data:`MAX_PATCH_CELLS` cells (RecipeError, exit 2)."""
+    from ..errors import RecipeError
+
+    rm = process.removal
+    side = max(float(rm.patch_mm) * 1000.0 / float(rm.resolution_um), 8.0)  # cells a side (sim.roughness)
+    cells = side * side
+    if not cells <= MAX_PATCH_CELLS:
+        raise RecipeError(f"process.removal.patch_mm {rm.patch_mm:g} mm at process.removal.resolution_um "
+                          f"{rm.resolution_um:g} um is a roughness patch of {_count(side)} x {_count(side)} "
+                          f"cells "
+                          f"({_about(cells * BYTES_PER_PATCH_CELL)} of memory), more than the sim backend's "
+                          f"{MAX_PATCH_CELLS:,} (a smaller patch or a coarser resolution)")
+
 
 class SimBackend:
     """The built-in simulation backend (name ``sim``)."""
@@ -48,14 +109,38 @@ class SimBackend:
                  ProcessSpec(duration_s=0.05, removal=RemovalSpec(patch_mm=0.2, resolution_um=20)), None, 0)
         trace_csv({"t_s": [0.0, 0.5], "force_n": [1.0, 2.0]})
 
+    summary_keys = SUMMARY_KEYS
+
     def check_recipe(self, recipe: Any) -> None:
         """Refuse, before planning, a recipe this backend cannot run: the process checked with the
-        actuator's force limits and every gain known (LimitError / RecipeError, exit 2)."""
+        actuator's force limits and every gain known, the simulated steps of ``process.duration_s``
+        (:func:`check_steps`) and the roughness patch's cells (:func:`check_patch`) bounded
+        (LimitError / RecipeError, exit 2)."""
         from ..errors import InputError
         from ..sim.checks import check_process
 
         try:
             check_process(recipe.process)
+        except InputError as exc:
+            raise type(exc)(f"{recipe.source}: {exc}") from None
+        self._check_work(recipe)
+
+    def check_plan(self, plan: "Plan") -> None:
+        """Refuse, before simulating, a plan too long to simulate: :func:`check_steps` of
+        ``process.duration_s`` or, without it, of the trajectory's duration, and :func:`check_patch`."""
+        self._check_work(plan.recipe, plan.trajectory)
+
+    @staticmethod
+    def _check_work(recipe: Any, trajectory: Any = None) -> None:
+        from ..errors import InputError
+
+        process = recipe.process
+        try:
+            if process.duration_s is not None:
+                check_steps(process, process.duration_s)
+            elif trajectory is not None:
+                check_steps(process, trajectory.duration_s, "the trajectory's duration (process.duration_s not set)")
+            check_patch(process)
         except InputError as exc:
             raise type(exc)(f"{recipe.source}: {exc}") from None
 
@@ -73,8 +158,10 @@ class SimBackend:
         machine = getattr(recipe, "machine", None)
         max_f = getattr(machine, "max_force_n", None) if machine is not None else None
         if max_f is not None and max(process.force_n, process.force_start_n) > max_f:
-            raise LimitError(f"{recipe.source}: process.force_n {process.force_n:g} N exceeds "
+            key = "force_n" if process.force_n >= process.force_start_n else "force_start_n"
+            raise LimitError(f"{recipe.source}: process.{key} {getattr(process, key):g} N exceeds "
                              f"machine.max_force_n {max_f:g} N")
+        self.check_plan(plan)  # the bounds of the work, before anything is allocated
         bounds = None
         surface = getattr(plan, "surface", None)
         if surface is not None:

@@ -44,7 +44,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..recipe import Recipe
     from .store import StoredRun
 
-__all__ = ["PlannedRun", "CampaignDesign", "design_campaign", "check_runs", "RunTask", "TaskOutcome", "execute_task",
+__all__ = ["PlannedRun", "CampaignDesign", "design_campaign", "check_runs", "check_size", "check_response",
+           "MAX_RUNS", "RunTask", "TaskOutcome", "execute_task",
            "ProgressEvent", "CampaignResult", "run_campaign", "campaign_fingerprint", "write_results",
            "prepare_worker", "WARM_MODULES", "results_table"]
 
@@ -106,7 +107,23 @@ class CampaignDesign:
         return list(self.design.terms)
 
 
-def _plan_runs(recipe: "Recipe") -> CampaignDesign:
+#: runs a campaign may hold (design rows x noise conditions x replicates) unless ``max_runs`` says more
+#: (``taguchi run --max-runs N``): an L27 with an L9 outer array and 10 replicates is 2,430
+MAX_RUNS = 10_000
+
+
+def check_size(recipe: "Recipe", design: "Design", max_runs: int | None = MAX_RUNS) -> None:
+    """Refuse a campaign of more than ``max_runs`` runs (DesignError, exit 2), before any run is made;
+    None: no bound."""
+    total = design.n_runs * design.n_outer * design.replicates
+    if max_runs is not None and total > max_runs:
+        raise DesignError(f"{recipe.source}: experiment: {total:,} runs ({design.n_runs} rows x {design.n_outer} "
+                          f"noise condition{'s' if design.n_outer != 1 else ''} x {design.replicates} "
+                          f"replicate{'s' if design.replicates != 1 else ''}), more than a campaign's "
+                          f"{max_runs:,} (fewer replicates or noise factors, or taguchi run --max-runs {total})")
+
+
+def _plan_runs(recipe: "Recipe", max_runs: int | None = MAX_RUNS) -> CampaignDesign:
     exp = recipe.experiment
     if exp is None:
         raise InputError(f"{recipe.source}: has no experiment: section (array, response, goal, factors)")
@@ -114,6 +131,7 @@ def _plan_runs(recipe: "Recipe") -> CampaignDesign:
         design = exp.design(default_seed=recipe.seed)
     except DesignError as exc:
         raise DesignError(f"{recipe.source}: experiment: {exc}") from None
+    check_size(recipe, design, max_runs)
     for section, fs in (("factors", design.factors), ("noise", design.noise_factors)):
         for f in fs:
             if not f.sets_recipe:
@@ -132,17 +150,46 @@ def _plan_runs(recipe: "Recipe") -> CampaignDesign:
     return CampaignDesign(design, exp.goal, tuple(runs))
 
 
-def check_runs(recipe: "Recipe", design: CampaignDesign, backend: Any = None) -> None:
+def _check_plan(variant: "Recipe", planner: Planner | None, backend: Any) -> None:
+    """Plan ``variant`` (shared per distinct path, :func:`finplan.campaign.plans.shared_plan`) and check
+    the plan against ``machine:`` (:func:`finplan.limits.check_limits`) and the backend's optional
+    ``check_plan(plan)``.  A plan that cannot be made for a reason other than its input (a WorkError, or
+    any other failure) is left to the run, which records it as failed."""
+    from ..limits import check_limits
+
+    if planner is None:
+        from .plans import shared_plan as planner
+    try:
+        the_plan = planner(variant)
+    except InputError:
+        raise
+    except Exception:  # noqa: BLE001 - the run fails the same way and records it (the campaign goes on)
+        return
+    report = check_limits(the_plan)
+    if not report.ok:
+        from ..errors import LimitError
+
+        raise LimitError(report.message(variant.source, "nothing was sent"))
+    check = getattr(backend, "check_plan", None) if backend is not None else None
+    if callable(check):
+        check(the_plan)
+
+
+def check_runs(recipe: "Recipe", design: CampaignDesign, backend: Any = None, *, plans: bool = False,
+               planner: Planner | None = None) -> None:
     """Build every run's recipe and check it, before any run starts.
 
     Each run's recipe goes through the recipe validation of ``load_recipe``
     (:meth:`~finplan.recipe.Recipe.with_overrides`), then the limits known
-    without a plan (the commanded force and its current against ``machine:``,
+    without a plan (the commanded forces and their current against ``machine:``,
     :func:`finplan.limits.check_constants`), then, when ``backend`` (an
     instance) offers it, the backend's own ``check_recipe(recipe)`` (the sim
-    backend: the actuator's largest force, every gain known).  Limits that
-    need the planned path (feed, acceleration, workspace) are checked per run,
-    before anything is sent.
+    backend: the actuator's largest force, every gain known, the bounds of its
+    work).  With ``plans``, every distinct variant is also planned (with
+    ``planner``, default the shared planner: each distinct path once) and its
+    plan checked against every ``machine:`` limit (feed, acceleration, jerk,
+    workspace, joints, non-finite values) and the backend's optional
+    ``check_plan(plan)``; each run checks its plan again before anything is sent.
 
     Raises the error of the first invalid run (the InputError family, exit 2),
     naming the run, its factor levels and the key, and counting the others.
@@ -150,26 +197,42 @@ def check_runs(recipe: "Recipe", design: CampaignDesign, backend: Any = None) ->
     from ..errors import LimitError
     from ..limits import check_constants
 
-    found: dict[str, FinplanError | None] = {}
-    bad: list[tuple[PlannedRun, FinplanError]] = []
-    for run in design.runs:
-        sig = repr(sorted((k, repr(v)) for k, v in run.overrides.items() if k != "seed"))
-        if sig not in found:
-            err: FinplanError | None = None
-            try:
-                variant = recipe.with_overrides(run.overrides)
-                over = check_constants(variant)
-                if over:
-                    raise LimitError(f"{variant.source}: {'; '.join(v.message for v in over)}")
-                if backend is not None:
-                    backend_check(backend, variant)
-            except InputError as exc:
-                err = exc
-            found[sig] = err
-        if found[sig] is not None:
-            bad.append((run, found[sig]))  # type: ignore[arg-type]
-    if not bad:
-        return
+    variants: dict[str, "Recipe"] = {}
+
+    def cheap(variant: "Recipe") -> None:
+        over = check_constants(variant)
+        if over:
+            raise LimitError(f"{variant.source}: {'; '.join(v.message for v in over)}")
+        if backend is not None:
+            backend_check(backend, variant)
+
+    def each(check: Callable[["Recipe"], None]) -> None:
+        # one check per distinct variant (the seed leaves the recipe's checks alone), its error for every run
+        found: dict[str, FinplanError | None] = {}
+        bad: list[tuple[PlannedRun, FinplanError]] = []
+        for run in design.runs:
+            sig = repr(sorted((k, repr(v)) for k, v in run.overrides.items() if k != "seed"))
+            if sig not in found:
+                err: FinplanError | None = None
+                try:
+                    if sig not in variants:
+                        variants[sig] = recipe.with_overrides(run.overrides)
+                    check(variants[sig])
+                except InputError as exc:
+                    err = exc
+                found[sig] = err
+            if found[sig] is not None:
+                bad.append((run, found[sig]))  # type: ignore[arg-type]
+        if bad:
+            _refuse(bad)
+
+    each(cheap)  # every run's recipe first: a bad level is found before any path is planned
+    if plans:
+        each(lambda variant: _check_plan(variant, planner, backend))
+
+
+def _refuse(bad: list[tuple[PlannedRun, FinplanError]]) -> None:
+    """Raise the error of the first invalid run, naming its levels and counting the others."""
     run, exc = bad[0]
     others = [r.key for r, _ in bad[1:]]
     more = ""
@@ -180,10 +243,30 @@ def check_runs(recipe: "Recipe", design: CampaignDesign, backend: Any = None) ->
     raise type(exc)(f"{exc} (run {run.key}: {levels}{more}); no run was started") from None
 
 
-def design_campaign(recipe: "Recipe") -> CampaignDesign:
-    """The runs of the recipe's ``experiment:`` section; every run's recipe is validated here
-    (:func:`check_runs` without a backend)."""
-    design = _plan_runs(recipe)
+def check_response(recipe: "Recipe", design: CampaignDesign, backend: Any, name: str = "") -> None:
+    """Refuse a response the backend's summary does not hold (DesignError, exit 2), before any run; checked
+    when the backend declares its ``summary_keys`` (a sequence of names, or a callable returning one)."""
+    keys = getattr(backend, "summary_keys", None)
+    if callable(keys):
+        keys = keys()
+    if keys is None:
+        return
+    keys = set(keys) | {"wall_s"}  # run_recipe adds the wall time when a backend does not
+    if design.response not in keys:
+        import difflib
+
+        near = difflib.get_close_matches(design.response, sorted(keys), n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        who = f"backend '{name}'" if name else "the backend"
+        raise DesignError(f"{recipe.source}: experiment.response: '{design.response}' is not in the summary of "
+                          f"{who}{hint}; it has: {', '.join(sorted(keys))}; no run was started")
+
+
+def design_campaign(recipe: "Recipe", max_runs: int | None = None) -> CampaignDesign:
+    """The runs of the recipe's ``experiment:`` section (at most ``max_runs`` if given, :func:`check_size`:
+    :func:`run_campaign` bounds a backend campaign, a measured one runs at the pace of its measurements);
+    every run's recipe is validated here (:func:`check_runs` without a backend)."""
+    design = _plan_runs(recipe, max_runs)
     check_runs(recipe, design)
     return design
 
@@ -468,7 +551,7 @@ def run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef = "si
                  timeout_s: float | None = None, execute: bool = False, port: str | None = None,
                  plot: bool = False, keep_run_files: bool = True, planner: Planner | None = None,
                  start_method: str | None = None, progress: Callable[[ProgressEvent], None] | None = None,
-                 extra: Mapping[str, Any] | None = None) -> CampaignResult:
+                 extra: Mapping[str, Any] | None = None, max_runs: int | None = MAX_RUNS) -> CampaignResult:
     """Run (or resume) the recipe's designed experiment on ``backend``; see the module docstring.
 
     jobs : worker processes (``local``), or workers of the LocalCluster started
@@ -476,16 +559,28 @@ def run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef = "si
     executor : ``local`` (a process pool) or ``dask`` (``scheduler`` address, e.g. ``tcp://host:8786``).
     timeout_s : a run taking longer is stopped and recorded as ``timeout``.
     keep_run_files : write each run's folder ``runs/<key>/`` (summary.json, trace.csv, ...).
+    max_runs : the most runs the campaign may hold (default :data:`MAX_RUNS`; None: no bound).
+
+    Before the store is opened and any run starts, the campaign's size, every run's recipe,
+    the response against the backend's summary keys and every distinct variant's plan against
+    ``machine:`` are checked (:func:`check_size`, :func:`check_runs`, :func:`check_response`):
+    a bad one is exit 2 and nothing runs.
     """
     from .executors import make_executor
     from .store import CampaignStore
 
     t0 = time.perf_counter()
     folder = Path(folder)
-    design = _plan_runs(recipe)
+    design = _plan_runs(recipe, max_runs)
     be = resolve_backend(backend)  # fails here (exit 2) for an unknown or broken backend
-    check_runs(recipe, design, be)  # every run's recipe, before the store is opened and anything runs
     name = _backend_name(backend if isinstance(backend, str) else be)
+    check_response(recipe, design, be, name)
+    # every run's recipe and every distinct plan, before the store is opened and anything runs
+    check_runs(recipe, design, be, plans=True, planner=planner)
+    if planner is None and executor != "inline":  # the workers plan again in their own processes
+        from .plans import clear_plans
+
+        clear_plans()
     if getattr(be, "capabilities", None) is not None:
         from ..backends import effective_capabilities
         from ..backends.base import RunOptions

@@ -87,7 +87,10 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
                                                    "compare their S/N with the prediction's interval "
                                                    "(default: no confirmation)."),
         confirm_worst: bool = typer.Option(False, "--confirm-worst",
-                                           help="With --confirm: also run the worst combination N times.")) -> None:
+                                           help="With --confirm: also run the worst combination N times."),
+        max_runs: int = typer.Option(10_000, "--max-runs", min=1, metavar="N",
+                                     help="Refuse (before any run) a campaign of more runs than this: design rows "
+                                          "x noise conditions x replicates.")) -> None:
     """Run every run of the recipe's designed experiment on a backend; resumes where a killed campaign stopped."""
     from ..campaign.runner import run_campaign
     from ..errors import WorkError
@@ -120,7 +123,7 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
     with _Progress(stdout_is_terminal()) as progress:
         res = run_campaign(r, output, backend, jobs=jobs, executor=executor.value, scheduler=scheduler,
                            restart=restart, timeout_s=timeout_s, execute=execute, port=port,
-                           keep_run_files=not no_run_files, progress=progress)
+                           keep_run_files=not no_run_files, progress=progress, max_runs=max_runs)
     counts = ", ".join(f"{n} {s}" for s, n in sorted(res.counts.items()))
     typer.echo(f"{len(res.runs)} runs: {counts} ({res.executed} run now, {res.skipped} done before) "
                f"in {res.wall_s:.2f} s; wrote {res.results_csv}")
