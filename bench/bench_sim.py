@@ -8,8 +8,11 @@ Prints ratios measured in this run (absolute times are noisy; ratios are the sig
    torques through the FFT-tracked notch and the tracking differentiator, seed 001), compiled,
    as a multiple of real time, and against its plain-Python twin (``finplan.sim.kernel.step_loop_py``,
    the same code run by the interpreter);
-2. how the wall time grows with the simulated duration (force loop alone and the whole simulate());
-3. how it grows with the height-map resolution of the roughness patch.
+2. how the wall time grows with the simulated duration (force loop alone and the whole simulate(), as a
+   multiple of real time and of the loop alone);
+3. how it grows with the height-map resolution of the roughness patch;
+4. ``finplan run -o DIR`` from the command line on every shipped sim recipe: the marginal wall time per
+   simulated second, against real time and the loop alone (``--only run`` for this section alone).
 """
 
 from __future__ import annotations
@@ -99,8 +102,19 @@ def time_reference(duration_s: float, rate_hz: float = 4000.0) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs")
+    ap.add_argument("--only", choices=("cell", "run"), default=None,
+                    help="only sections 1-3 (the cell) or only section 4 (finplan run)")
     args = ap.parse_args()
-    q = args.quick
+    if args.only == "run":
+        end_to_end(args.quick)
+        return
+    cell(args.quick)
+    if args.only is None:
+        end_to_end(args.quick)
+
+
+def cell(q: bool) -> None:
+    """Sections 1-3."""
     print(f"numba: {K.HAVE_NUMBA}")
     t0 = time.perf_counter()
     time_loop(HEAVY, 0.01, repeat=1)          # compile or load from the on-disk cache
@@ -133,11 +147,17 @@ def main() -> None:
                                 removal=RemovalSpec(patch_mm=0.5, resolution_um=10))
         traj = straight_pass(length_mm=15 * dur, feed_mm_s=15)
         t1 = time.perf_counter()
-        simulate(traj, p, None, 0)
-        ts = time.perf_counter() - t1
+        simulate(traj, p, None, 0)   # the first call of this spec: what a command pays
+        first = time.perf_counter() - t1
+        ts = first
+        for _ in range(2):
+            t1 = time.perf_counter()
+            simulate(traj, p, None, 0)
+            ts = min(ts, time.perf_counter() - t1)
         base = base or tl / dur
         print(f"   {dur:10g}   {tl * 1e3:7.1f}   {tl / dur / base:10.2f}   {ts:10.3f}   "
-              f"(simulate() {dur / ts:,.0f}x real time, loop alone {dur / tl:,.0f}x; goal >= 3,000x)")
+              f"(simulate() {dur / ts:,.0f}x real time (first call {dur / first:,.0f}x), loop alone "
+              f"{dur / tl:,.0f}x: simulate() costs {ts / tl:.2f}x the loop; goal >= 3,000x)")
     print("   (loop_ratio: wall time per simulated second relative to the first row; 1.0 = linear)")
 
     print("\n3. wall time against height-map resolution (1 mm patch, zigzag 0.2 mm over 3 x 3 mm at 12.5 mm/s)")
@@ -168,29 +188,41 @@ def main() -> None:
         print(f"   {res_um:13g}   {cells:8d}   {ts:10.3f}   {ts / cells * 1e6:10.2f}   (Ra {r.summary['ra_um']:.2f} um)")
 
 
-def _cli_run_s(recipe: str, feed: float) -> tuple[float, float]:
-    """Wall time [s] of ``finplan run RECIPE --set motion.feed_mm_s=FEED`` from the command line, and the
-    simulated duration [s] it reports."""
+def _longer(recipe, factor: float) -> list[str]:
+    """--set arguments that make the recipe's simulated process ``factor`` times as long: its feed divided by
+    ``factor``, or, for a recipe with a fixed ``process.duration_s``, that duration multiplied."""
+    if recipe.process.duration_s is not None:
+        return [f"process.duration_s={recipe.process.duration_s * factor:g}"]
+    return [f"motion.feed_mm_s={float(recipe.motion.feed_mm_s) / factor:g}"]
+
+
+def _cli_run_s(recipe: str, sets: list[str], out_dir: str | None) -> tuple[float, float]:
+    """Wall time [s] of ``finplan run RECIPE --set ... [-o OUT_DIR]`` from the command line (with ``-o``: the
+    run folder written, trace.csv included), and the simulated duration [s] it reports."""
     import json
     import subprocess
 
+    cmd = [sys.executable, "-m", "finplan", "run", recipe, "--format", "json"]
+    for kv in sets:
+        cmd += ["--set", kv]
+    if out_dir is not None:
+        cmd += ["-o", out_dir]
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "finplan", "run", recipe, "--set", f"motion.feed_mm_s={feed}",
-                          "--format", "json"], capture_output=True, text=True, check=True)
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - t0
     data = json.loads(out.stdout)
     summary = data.get("summary", data)
     return wall, float(summary["duration_s"])
 
 
-def _in_process_s(recipe: str, feed: float, repeat: int) -> tuple[float, float]:
+def _in_process_s(recipe: str, sets: list[str], repeat: int) -> tuple[float, float]:
     """Best wall time [s] of what ``finplan run`` does per simulated second, in this process: simulate()
     and the trace.csv text (planning and start-up left out), and the simulated duration [s]."""
     from finplan.backends.sim import trace_csv
     from finplan.planning import plan
     from finplan.recipe import load_recipe
 
-    r = load_recipe(recipe, [f"motion.feed_mm_s={feed}"])
+    r = load_recipe(recipe, sets)
     p = plan(r)
     best = float("inf")
     for _ in range(repeat):
@@ -202,38 +234,43 @@ def _in_process_s(recipe: str, feed: float, repeat: int) -> tuple[float, float]:
 
 
 def end_to_end(quick: bool) -> None:
-    """4. ``finplan run`` from the command line on each shipped sim recipe: the marginal wall time per
-    simulated second (the recipe's feed and a quarter of it, so two durations; best of a few runs each)
-    against the control loop alone, measured here; and the same marginal in this process (simulate() and
-    the trace text), which the command line's start-up noise does not blur."""
+    """4. ``finplan run -o DIR`` from the command line on each shipped sim recipe: the marginal wall time per
+    simulated second (the recipe as shipped and made 8 times as long: a lower feed, or a longer
+    process.duration_s where the recipe fixes it; best of a few runs each), as a multiple of real time and
+    against the control loop alone on the same process (its inputs given as arrays), measured here; and
+    the same marginal in this process (simulate() and the trace text), which the command line's start-up
+    noise (a second or more of a loaded machine's jitter on each run) does not blur."""
     import glob
+    import tempfile
+
+    from finplan.recipe import load_recipe
 
     root = os.path.join(os.path.dirname(__file__), "..")
-    reps = 2 if quick else 3
-    print("\n4. finplan run, marginal wall time per simulated second (the recipe's feed and a quarter of it)")
+    reps = 3 if quick else 5
+    factor = 8.0
+    tmp = tempfile.mkdtemp(prefix="finplan-bench-sim-")
+    print(f"\n4. finplan run -o DIR, marginal wall time per simulated second (the recipe and {factor:g}x as long)")
     print(f"   load average {os.getloadavg()[0]:.2f} (2-core machine shared with other jobs)")
-    print("   recipe                         sim_s (slow/fast)   CLI wall_s (slow/fast)  CLI marginal  "
-          "in-process marginal  loop alone")
+    print("   recipe                        sim_s (short/long)  wall_s (short/long)  CLI marginal  in-process"
+          "  loop alone  CLI / loop")
     for rec in sorted(glob.glob(os.path.join(root, "recipes", "sim-*.yaml"))):
-        from finplan.recipe import load_recipe
-
         r = load_recipe(rec)
-        f = float(r.motion.feed_mm_s)
-        _cli_run_s(rec, f)  # warm the on-disk caches
-        w1, d1 = min(_cli_run_s(rec, f) for _ in range(reps))
-        w2, d2 = min(_cli_run_s(rec, f / 4.0) for _ in range(reps))
-        marg = (d2 - d1) / max(w2 - w1, 1e-6) if d2 > d1 else float("nan")
-        _in_process_s(rec, f, 1)
-        i1, _ = _in_process_s(rec, f, reps)
-        i2, _ = _in_process_s(rec, f / 4.0, reps)
-        imarg = (d2 - d1) / max(i2 - i1, 1e-6) if d2 > d1 else float("nan")
-        loop = d2 / time_loop(r.process, d2, repeat=reps) if r.process.rate_hz else float("nan")
-        print(f"   {os.path.basename(rec):30s} {d2:7.2f} / {d1:6.2f}     {w2:6.2f} / {w1:6.2f}        "
-              f"{marg:10,.0f}x   {imarg:12,.0f}x        {loop:9,.0f}x")
-    print("   (goal: marginal >= 1,000x real time; a recipe whose duration is fixed (process.duration_s) has "
-          "none: nan)")
+        longer = _longer(r, factor)
+        out = os.path.join(tmp, os.path.basename(rec))
+        _cli_run_s(rec, [], out)  # warm the on-disk caches
+        w1, d1 = min(_cli_run_s(rec, [], out) for _ in range(reps))
+        w2, d2 = min(_cli_run_s(rec, longer, out) for _ in range(reps))
+        marg = (d2 - d1) / max(w2 - w1, 1e-6)
+        _in_process_s(rec, [], 1)
+        i1, _ = _in_process_s(rec, [], reps)
+        i2, _ = _in_process_s(rec, longer, reps)
+        imarg = (d2 - d1) / max(i2 - i1, 1e-6)
+        loop = d2 / time_loop(load_recipe(rec, longer).process, d2, repeat=reps)
+        print(f"   {os.path.basename(rec):28s} {d1:7.2f} / {d2:7.2f}   {w1:6.2f} / {w2:6.2f}       "
+              f"{marg:9,.0f}x  {imarg:9,.0f}x  {loop:9,.0f}x    {marg / loop:6.2f}")
+    print("   (goal: CLI marginal >= 1,000x real time; 'CLI / loop': the command's marginal speed as a fraction "
+          "of the loop alone's)")
 
 
 if __name__ == "__main__":
     main()
-    end_to_end("--quick" in sys.argv)

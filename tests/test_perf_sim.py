@@ -78,7 +78,7 @@ def test_rotated_vibration_stays_within_a_few_hundred_ulp_of_numpy_over_100_s(fr
     G[K.G_VIB_AMP], G[K.G_VIB_F], G[K.G_VIB_DRIFT], G[K.G_VIB_PERIOD], G[K.G_VIB_PH] = 4.0, freq_hz, drift_hz, 8.0, 2.5
     gst = np.empty(K.N_GST)
     K.gen_init(gst)
-    ring = np.zeros((2, 2 * K.GEN_BLOCK))
+    ring = np.zeros((3, 2 * K.GEN_BLOCK))
     got = np.empty(n)
     for k0 in range(0, n, K.GEN_BLOCK):
         k1 = min(k0 + K.GEN_BLOCK, n)

@@ -168,7 +168,8 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
     dur = duration_s if duration_s is not None else (process.duration_s if process.duration_s is not None
                                                    else traj.duration_s)
     n = max(int(round(dur * rate)), 2)
-    t = np.arange(n) * dt
+    t = np.arange(n, dtype=float)
+    t *= dt  # the same values as np.arange(n) * dt, without the integer array
     G = np.zeros(K.N_G)
     gi = np.zeros(K.N_GI, dtype=np.int64)
     tr_t = np.ascontiguousarray(traj.t_s, dtype=float)

@@ -63,6 +63,17 @@ def check_inside(trajectory: Any, bounds_mm: Any, tol_mm: float = TOL.on_surface
             f"[{b[0, 0]:.3f}, {b[1, 0]:.3f}] x [{b[0, 1]:.3f}, {b[1, 1]:.3f}] mm")
 
 
+def _contact_steps(t_s: np.ndarray, cmd_n: np.ndarray, t_contact_s: float) -> "slice | np.ndarray":
+    """The steps of the contact phase, ``(t >= t_contact) & (cmd > 0)``: as a slice when they are the
+    steps from the first one on (t increases; the command positive from there), else the boolean mask."""
+    i = int(np.searchsorted(t_s, t_contact_s, side="left"))
+    if i >= len(t_s):
+        return slice(0, 0)
+    if float(np.min(cmd_n[i:])) > 0:
+        return slice(i, None)
+    return (t_s >= t_contact_s) & (cmd_n > 0)
+
+
 def _patch_center(trajectory: Any) -> tuple[float, float]:
     xy = trajectory.points_mm[:, :2]
     mid = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
@@ -114,9 +125,9 @@ def simulate(trajectory: Any, process: ProcessSpec | None = None, tool: Any = No
     if math.isnan(t_contact):
         t_contact = process.step_s + 0.1 * (t[-1] - process.step_s)
     t_contact += process.settle_s
-    mask = (t >= t_contact) & (cmd > 0)
+    mask = _contact_steps(t, cmd, t_contact)
     stats = M.force_stats(f, cmd, mask)
-    est_err = np.abs(run.force_est_n[mask] - f[mask]) if mask.any() else np.zeros(0)
+    est_err = np.abs(run.force_est_n[mask] - f[mask])
 
     # removal over the path and the roughness patch
     fp = footprint_of(tool)

@@ -114,9 +114,10 @@ GS_SEG, GS_SLOPE = 76, 77
 GS_QSEG, GS_QSLOPE = 81, 82
 #: the vibration: running sum of the instantaneous frequency [Hz], last phase [rad], its sin and cos
 GS_VIB_CS, GS_VIB_PHI, GS_VIB_S, GS_VIB_C = 86, 87, 88, 89
-#: the search index into the trajectory's times (a float holding an integer)
+#: the search index into the trajectory's times (a float holding an integer); the direction held through stops
 GS_J = 90
-N_GST = 91
+GS_DIR_X, GS_DIR_Y = 91, 92
+N_GST = 93
 #: the tracking sinusoids are evaluated exactly every TRACK_ANCHOR steps and rotated in between
 TRACK_ANCHOR = 256
 #: the vibration's sine is evaluated exactly every VIB_ANCHOR steps and rotated in between
@@ -129,7 +130,8 @@ ANCHOR_RAD = 0.25
 #: before an exact evaluation [rad]
 SHORT_RAD = 1.0 / 32.0
 SOFT_ANCHORS = 8
-#: steps made per call of gen_chunk; the vibration and the payload wait in a ring of 2 GEN_BLOCK steps
+#: steps made per call of gen_chunk; the vibration, the payload and the error's rate wait in a ring of
+#: 2 GEN_BLOCK steps
 GEN_BLOCK = 256
 RING_MASK = 2 * GEN_BLOCK - 1
 
@@ -140,6 +142,8 @@ def gen_init(gst):
         gst[i] = math.nan
     gst[GS_VIB_CS] = 0.0
     gst[GS_J] = 0.0
+    gst[GS_DIR_X] = 1.0
+    gst[GS_DIR_Y] = 0.0
 
 
 def sincos_small(d):
@@ -322,12 +326,15 @@ def gen_payload(tt, G, tr_t, tr_q, mode, j, gst):
     return weight
 
 
-def gen_chunk(k0, k1, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
-    """Make the inputs of steps k0..k1-1 (called for consecutive chunks from k0 = 0).
+def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
+    """Make the inputs of steps k0..k1-1 of n (called for consecutive chunks from k0 = 0).
 
-    Writes the planned point, speed and real-surface error to out[O_X, O_Y, O_ZP, O_SPEED, O_ERR][k] and
-    the vibration and payload forces [N] to ring[0 and 1, k & RING_MASK]; the state (search index, anchors,
-    rotations, the vibration's sum) is carried in ``gst`` (:func:`gen_init`).
+    Writes the planned point, speed and real-surface error to out[O_X, O_Y, O_ZP, O_SPEED, O_ERR][k], the
+    vibration and payload forces [N] to ring[0 and 1, k & RING_MASK]; then, for the steps whose next step
+    is now made (k0 - 1 .. k1 - 2, and k1 - 1 at the end), the error's rate [mm/s] (numpy.gradient) to
+    ring[2, k & RING_MASK] and the travel direction to out[O_DIRX, O_DIRY][k] (held through stops;
+    gi[GI_FIRST_MOVE] the first step that moves).  The state (search index, anchors, rotations, the
+    vibration's sum, the held direction) is carried in ``gst`` (:func:`gen_init`).
     """
     t0 = G[G_T0]
     tlo = G[G_TLO]
@@ -370,6 +377,27 @@ def gen_chunk(k0, k1, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
     else:
         for k in range(k0, k1):
             ring[0, k & RING_MASK] = 0.0
+    null = G[G_NULL]
+    tiny = G[G_TINY]
+    last_dx = gst[GS_DIR_X]
+    last_dy = gst[GS_DIR_Y]
+    kr0 = k0 - 1 if k0 > 0 else 0
+    kr1 = k1 if k1 >= n else k1 - 1
+    for k in range(kr0, kr1):
+        kp = k - 1 if k > 0 else 0
+        kn = k + 1 if k + 1 < n else k
+        ring[2, k & RING_MASK] = gen_rate(k, n, out[O_ERR, kp], out[O_ERR, k], out[O_ERR, kn], dt)
+        ddx, ddy, moving = gen_dir(k, n, out[O_X, kp], out[O_Y, kp], out[O_X, k], out[O_Y, k],
+                                   out[O_X, kn], out[O_Y, kn], null, tiny)
+        if moving == 1:
+            if gi[GI_FIRST_MOVE] < 0:
+                gi[GI_FIRST_MOVE] = k
+            last_dx = ddx
+            last_dy = ddy
+        out[O_DIRX, k] = last_dx
+        out[O_DIRY, k] = last_dy
+    gst[GS_DIR_X] = last_dx
+    gst[GS_DIR_Y] = last_dy
 
 
 def _loop(icfg, P, f_cmd, err_mm, errdot_mm_s, vib_n, noise_n, payload_n, out, status):
@@ -493,15 +521,11 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
     div_c = 32
     # generating mode: gen_chunk makes the inputs GEN_BLOCK steps at a time, always at least one step ahead
     # (the rate and the direction need the next step), into out's rows and the ring; read back here
-    null = G[G_NULL]
-    tiny = G[G_TINY]
     gi[GI_FIRST_MOVE] = -1
     gst = np.empty(N_GST)
     gen_init(gst)
-    ring = np.zeros((2, 2 * GEN_BLOCK))
+    ring = np.zeros((3, 2 * GEN_BLOCK))
     gen_to = 0
-    last_dx = 1.0
-    last_dy = 0.0
 
     for k in range(n):
         if gen == 1:
@@ -509,23 +533,13 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
                 k_end = gen_to + GEN_BLOCK
                 if k_end > n:
                     k_end = n
-                gen_chunk(gen_to, k_end, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring)
+                gen_chunk(gen_to, k_end, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring)
                 gen_to = k_end
-            kp = k - 1 if k > 0 else 0
-            kn = k + 1 if k + 1 < n else k
             err_k = out[O_ERR, k]
-            errdot_k = gen_rate(k, n, out[O_ERR, kp], err_k, out[O_ERR, kn], dt)
-            ddx, ddy, moving = gen_dir(k, n, out[O_X, kp], out[O_Y, kp], out[O_X, k], out[O_Y, k],
-                                       out[O_X, kn], out[O_Y, kn], null, tiny)
-            if moving == 1:
-                if gi[GI_FIRST_MOVE] < 0:
-                    gi[GI_FIRST_MOVE] = k
-                last_dx = ddx
-                last_dy = ddy
-            out[O_DIRX, k] = last_dx
-            out[O_DIRY, k] = last_dy
-            vib_k = ring[0, k & RING_MASK]
-            pay_k = ring[1, k & RING_MASK]
+            r = k & RING_MASK
+            errdot_k = ring[2, r]
+            vib_k = ring[0, r]
+            pay_k = ring[1, r]
         else:
             err_k = err_mm[k]
             errdot_k = errdot_mm_s[k]

@@ -52,11 +52,11 @@ def step_metrics(t_s: FloatArray, force_n: FloatArray, cmd_n: FloatArray, step_s
     if abs(step) < TOL.force_n:
         return StepMetrics(nan, nan, nan, 0.0, offset, float(t_s[i0]))
     y = (force_n[i0:] - f0) / step
-    tt = t_s[i0:] - t_s[i0]
 
     def first(level: float) -> float:
-        idx = np.nonzero(y >= level)[0]
-        return float(tt[idx[0]]) if len(idx) else nan
+        hit = y >= level
+        i = int(np.argmax(hit))  # the first True (argmax stops at it); no index array
+        return float(t_s[i0 + i] - t_s[i0]) if hit[i] else nan
 
     delay = first(0.02)
     t10, t90 = first(0.1), first(0.9)
@@ -65,15 +65,17 @@ def step_metrics(t_s: FloatArray, force_n: FloatArray, cmd_n: FloatArray, step_s
     return StepMetrics(delay, rise, delay + rise, over, offset, float(t_s[i0]) + t90 if not math.isnan(t90) else nan)
 
 
-def force_stats(force_n: FloatArray, cmd_n: FloatArray, mask: FloatArray | None = None) -> dict[str, float]:
-    """Mean, standard deviation, peak-to-peak and largest |error| of the force over ``mask``."""
+def force_stats(force_n: FloatArray, cmd_n: FloatArray, mask: "FloatArray | slice | None" = None) -> dict[str, float]:
+    """Mean, standard deviation, peak-to-peak and largest |error| of the force over ``mask`` (a boolean
+    array or a slice: a slice takes views, the same values without copies)."""
     f = force_n if mask is None else force_n[mask]
     c = cmd_n if mask is None else cmd_n[mask]
     if f.size == 0:
         return {"force_mean_n": math.nan, "force_std_n": math.nan, "force_pp_n": math.nan,
                 "force_max_abs_error_n": math.nan}
-    return {"force_mean_n": float(np.mean(f)), "force_std_n": float(np.std(f)),
-            "force_pp_n": float(np.ptp(f)), "force_max_abs_error_n": float(np.max(np.abs(f - c)))}
+    mean = np.mean(f)
+    return {"force_mean_n": float(mean), "force_std_n": float(np.sqrt(np.mean(np.square(f - mean)))),
+            "force_pp_n": float(np.max(f) - np.min(f)), "force_max_abs_error_n": float(np.max(np.abs(f - c)))}
 
 
 def count_crossings(t_s: FloatArray, force_n: FloatArray, target_n: float, after_s: float) -> int:

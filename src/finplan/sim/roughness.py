@@ -52,6 +52,16 @@ def initial_field(n: int, resolution_um: float, sa_um: float, corr_len_um: float
     return h * (sa_um / sa) if sa > 0 else h
 
 
+def _pinv_tall(A: FloatArray) -> FloatArray:
+    """The pseudo-inverse (k, m) of a tall, well-conditioned design matrix A (m, k) of full column rank:
+    (A^T A)^-1 A^T, with the products by numpy's einsum loops.  numpy.linalg.pinv's SVD goes through the
+    threaded BLAS, which on a loaded 2-core machine takes 12-30 ms for a 10,000 x 6 matrix (0.5 ms on one
+    thread); these columns (1, x, y, x^2, xy, y^2 on a centred unit grid) keep A^T A's condition number
+    small, so the fit equals lstsq's to round-off (tests/test_sim_roughness_kernel.py)."""
+    gram = np.einsum("ij,ik->jk", A, A)
+    return np.einsum("jk,ik->ji", np.linalg.inv(gram), A)
+
+
 @functools.lru_cache(maxsize=16)
 def _quadric_basis(ny: int, nx: int) -> tuple[FloatArray, FloatArray]:
     """The quadric's design matrix A (ny nx, 6) on the patch's cells and its pseudo-inverse (6, ny nx)."""
@@ -59,7 +69,7 @@ def _quadric_basis(ny: int, nx: int) -> tuple[FloatArray, FloatArray]:
     x = (xx.ravel() - 0.5 * (nx - 1)) / max(nx, 1)
     y = (yy.ravel() - 0.5 * (ny - 1)) / max(ny, 1)
     A = np.stack([np.ones(ny * nx), x, y, x * x, x * y, y * y], axis=1)
-    return A, np.linalg.pinv(A)
+    return A, _pinv_tall(A)
 
 
 @functools.lru_cache(maxsize=16)
@@ -67,7 +77,7 @@ def _parabola_basis(n: int) -> tuple[FloatArray, FloatArray]:
     """A profile's parabola design matrix V (n, 3) and its pseudo-inverse (3, n)."""
     x = (np.arange(n) - (n - 1) / 2.0) / max(n, 1)
     V = np.stack([np.ones(n), x, x * x], axis=1)
-    return V, np.linalg.pinv(V)
+    return V, _pinv_tall(V)
 
 
 def _form_residual(h: FloatArray) -> FloatArray:
@@ -424,8 +434,8 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
     ``reference=True`` replays with :func:`_pass_kernel_ref` (every cell, binary search), the kernel the
     fast one is tested against.
     """
-    res_um = removal.resolution_um
-    n = max(int(round(removal.patch_mm * 1000.0 / res_um)), 8)
+    res_um = float(removal.resolution_um)  # floats throughout: one compiled signature of the kernels,
+    n = max(int(round(removal.patch_mm * 1000.0 / res_um)), 8)  # whether the recipe wrote 5 or 5.0
     h0 = initial_field(n, res_um, removal.sa_um, removal.corr_len_um, rng)
     h = h0.copy()
     res_mm = res_um / 1000.0
@@ -437,8 +447,9 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
     travel = samples.speed_mm_s * samples.dt_s
     r_sc = scratch_radius_mm(fp)
     passes = [piece for run in split_passes(idx) for piece in split_travel(run, travel, PASS_FRACTION * r_sc)]
-    k_pad = removal.pad_stiffness_n_mm3
-    p_ref = removal.scratch_ref_mpa
+    k_pad = float(removal.pad_stiffness_n_mm3)
+    p_ref = float(removal.scratch_ref_mpa)
+    preston = float(removal.preston_mm2_n)
     span_um = removal.patch_mm * 1000.0 * math.sqrt(2.0)
     fx_scratch, fy_scratch = np.zeros(h.shape[1]), np.zeros(h.shape[0])  # the Gaussian's factors
     for sel in passes:
@@ -447,7 +458,7 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
         mean_h = float(h.mean())
         xy = samples.xy_mm[sel]
         args = (h, xy[:, 0].copy(), xy[:, 1].copy(), samples.force_n[sel], samples.v_rel_mm_s[sel],
-                samples.dt_s[sel], removal.preston_mm2_n, k_pad, fp.code, fp.sigma_mm, fp.radius_mm,
+                samples.dt_s[sel], preston, k_pad, fp.code, fp.sigma_mm, fp.radius_mm,
                 cx0, cy0, res_mm, hc_tab, p_tab, mean_h)
         if reference:
             _pass_kernel_ref(*args, slope)
@@ -463,8 +474,9 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
             gx = (samples.xy_mm[pick, 0] - center_mm[0]) * 1000.0
             gy = (samples.xy_mm[pick, 1] - center_mm[1]) * 1000.0
             _scratch_kernel(h, gx, gy, samples.force_n[pick].copy(), samples.dir_xy[pick, 0].copy(),
-                            samples.dir_xy[pick, 1].copy(), offsets, removal.scratch_depth_um, p_ref,
-                            removal.scratch_exponent, removal.scratch_width_um, res_um, fp.code, fp.sigma_mm,
+                            samples.dir_xy[pick, 1].copy(), offsets, float(removal.scratch_depth_um), p_ref,
+                            float(removal.scratch_exponent), float(removal.scratch_width_um), res_um, fp.code,
+                            fp.sigma_mm,
                             fp.radius_mm, hc_tab, p_tab, mean_h, k_pad, 0.1, slope)
     sa0, _ = sa_sq_um(h0)
     sa1, sq1 = sa_sq_um(h)
