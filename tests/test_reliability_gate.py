@@ -261,7 +261,8 @@ def test_a_level_over_the_force_limit_is_refused_before_any_path_is_planned(tmp_
 
     monkeypatch.setattr(plans, "shared_plan", shared_plan)
     r = load_recipe(L18, ["machine.max_force_n=1.5", "experiment.factors.force_n.levels=[0.5,1,1.7]"])
-    with pytest.raises(LimitError, match=r"force 1\.7 N exceeds machine\.max_force_n 1\.5 \(run 3: .*no run was started"):
+    with pytest.raises(LimitError, match=r"force 1\.7 N exceeds machine\.max_force_n 1\.5 \(run 3: "
+                                         r".*no run was started"):
         run_campaign(r, tmp_path / "c", "sim", executor="inline")
     assert not (tmp_path / "c" / "campaign.sqlite").exists()
 

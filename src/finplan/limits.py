@@ -1,9 +1,12 @@
 """Machine limits checked against a plan before any backend acts.
 
 The recipe's ``machine:`` section (:class:`finplan.campaign.spec.MachineSpec`)
-bounds the path speed, tangential acceleration and jerk, the commanded force,
-the actuator current (force / K_F) and the workspace box.  A limit left out
-(``None``) is not checked.  With ``machine.kinematics: hybrid-bonnet`` (seed
+bounds the path speed, tangential acceleration and jerk, the commanded forces
+(``process.force_n`` and ``process.force_start_n``, the command before
+``process.step_s``), the actuator current (force / K_F) and the workspace box.
+A limit left out (``None``) is not checked.  Positions, orientations, times and
+feeds that are not finite (NaN, infinite) are refused whatever the limits
+(:func:`check_finite`: a NaN compares false with every limit).  With ``machine.kinematics: hybrid-bonnet`` (seed
 004's machine) the plan is also checked in joint space: limb reach, actuator
 strokes, head angles and joint speeds (:func:`finplan.kinematics.hybrid.check_hybrid`).
 With a ``robot:`` section the path is also checked on the arm
@@ -46,7 +49,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["LimitViolation", "LimitReport", "UncheckedLimitsWarning", "check_limits", "check_constants",
            "check_trajectory",
-           "check_finite", "check_points", "check_program", "enforce_limits", "enforce_trajectory", "exceeds", "has_limits",
+           "check_finite", "check_points", "check_program", "enforce_limits", "enforce_trajectory", "exceeds",
+           "has_limits",
            "unchecked_limits", "warn_unchecked", "LIMIT_RTOL", "LIMIT_NAMES"]
 
 #: relative slack on every limit (a value planned exactly at the limit passes)

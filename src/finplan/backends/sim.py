@@ -54,10 +54,13 @@ def _count(x: float) -> str:
 
 
 def _about(n_bytes: float) -> str:
+    if not n_bytes < float("inf"):
+        return "more memory than any machine has"
     for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
         if n_bytes >= size:
-            return f"about {_count(n_bytes / size) if n_bytes >= 1e3 * size else f'{n_bytes / size:.3g}'} {unit}"
-    return f"about {n_bytes / 1e3:.3g} kB"
+            amount = _count(n_bytes / size) if n_bytes >= 1e3 * size else f"{n_bytes / size:.3g}"
+            return f"about {amount} {unit} of memory"
+    return f"about {n_bytes / 1e3:.3g} kB of memory"
 
 
 def check_steps(process: Any, duration_s: float, what: str = "process.duration_s") -> None:
@@ -71,7 +74,7 @@ def check_steps(process: Any, duration_s: float, what: str = "process.duration_s
     steps = float(duration_s) * rate
     if not steps <= MAX_STEPS:  # NaN and inf included
         raise RecipeError(f"{what} {duration_s:g} s x process.rate_hz {rate:g} Hz = {_count(steps)} simulated steps "
-                          f"({_about(steps * BYTES_PER_STEP)} of memory), more than the sim backend's "
+                          f"({_about(steps * BYTES_PER_STEP)}), more than the sim backend's "
                           f"{MAX_STEPS:,} (shorten the run or lower process.rate_hz)")
 
 
@@ -80,13 +83,15 @@ def check_patch(process: Any) -> None:
     from ..errors import RecipeError
 
     rm = process.removal
-    side = max(float(rm.patch_mm) * 1000.0 / float(rm.resolution_um), 8.0)  # cells a side (sim.roughness)
+    side = float(rm.patch_mm) * 1000.0 / float(rm.resolution_um)
+    if side < float("inf"):
+        side = float(max(round(side), 8))  # cells a side, as sim.roughness.process_patch counts them
     cells = side * side
     if not cells <= MAX_PATCH_CELLS:
         raise RecipeError(f"process.removal.patch_mm {rm.patch_mm:g} mm at process.removal.resolution_um "
                           f"{rm.resolution_um:g} um is a roughness patch of {_count(side)} x {_count(side)} "
                           f"cells "
-                          f"({_about(cells * BYTES_PER_PATCH_CELL)} of memory), more than the sim backend's "
+                          f"({_about(cells * BYTES_PER_PATCH_CELL)}), more than the sim backend's "
                           f"{MAX_PATCH_CELLS:,} (a smaller patch or a coarser resolution)")
 
 
