@@ -281,6 +281,7 @@ def test_run_into_an_earlier_gcode_run_folder_replaces_it_whole(tmp_path, cli):
     (tmp_path / "r.yaml").write_text(SMALL_YAML)
     code, _, stderr = cli("run", tmp_path / "r.yaml", "-o", out)
     assert code == 0, stderr
+    assert "(the earlier run there replaced whole)" in stderr  # said, not silent
     names = {p.name for p in out.iterdir()}
     assert "program.ngc" not in names and "stream.log" not in names
     assert {"summary.json", "trace.csv", "recipe.resolved.yaml"} <= names

@@ -235,31 +235,32 @@ def _write_manifest(stage: Path) -> None:
     write_text_atomic(stage / MANIFEST, "".join(f"{n}\n" for n in names))
 
 
-def publish_run(stage: Path, out_dir: str | os.PathLike[str]) -> Path:
-    """Put the finished run's folder ``stage`` in place at ``out_dir``, replacing an earlier run whole."""
+def publish_run(stage: Path, out_dir: str | os.PathLike[str]) -> bool:
+    """Put the finished run's folder ``stage`` in place at ``out_dir``, replacing an earlier run whole;
+    True when it replaced one."""
     out = Path(os.path.abspath(out_dir))
     try:
         _write_manifest(stage)
         _fsync_dir(stage)
-        _replace_folder(stage, out)
+        replaced = _replace_folder(stage, out)
     except FinplanError:
         raise
     except OSError as exc:
         raise os_error(out_dir, "cannot put the run folder in place", exc) from None
     _fsync_dir(out.parent)
-    return Path(out_dir)
+    return replaced
 
 
-def _replace_folder(stage: Path, out: Path) -> None:
+def _replace_folder(stage: Path, out: Path) -> bool:
     try:
         os.rename(stage, out)  # out new, or an empty folder: replaced atomically
-        return
+        return False
     except OSError as exc:
         if not out.is_dir() or exc.errno not in (39, 17):  # ENOTEMPTY, EEXIST: out holds an earlier run
             raise
     if _exchange(stage, out):  # stage now holds the earlier run
         shutil.rmtree(stage, ignore_errors=True)
-        return
+        return True
     old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old.part", dir=out.parent))
     os.rename(out, old)  # replaces the empty placeholder
     try:
@@ -268,6 +269,7 @@ def _replace_folder(stage: Path, out: Path) -> None:
         os.rename(old, out)
         raise
     shutil.rmtree(old, ignore_errors=True)
+    return True
 
 
 def discard_run(stage: Path, out_dir: str | os.PathLike[str]) -> Path | None:

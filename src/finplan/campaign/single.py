@@ -72,6 +72,7 @@ class RunOutcome:
     result: RunResult
     files: dict[str, Path] = field(default_factory=dict)
     limits: "LimitReport | None" = None
+    replaced: bool = False  # the run folder held an earlier run, replaced whole
 
 
 @dataclass(frozen=True)
@@ -308,6 +309,7 @@ def run_recipe(recipe: "Recipe", backend: BackendRef = "sim", out_dir: str | Pat
 
             picture = render_run(the_plan, result, plot_kind)  # drawn before any file is written
         files: dict[str, Path] = {}
+        replaced = False
         if stage is not None:
             files = write_run_files(stage, recipe, result, the_plan, trace)
             inside = picture is not None and Path(plot).parent.resolve() == Path(out_dir).resolve()
@@ -316,7 +318,7 @@ def run_recipe(recipe: "Recipe", backend: BackendRef = "sim", out_dir: str | Pat
 
                 files["plot"] = write_picture(stage / Path(plot).name, picture)
                 picture = None
-            publish_run(stage, out_dir)
+            replaced = publish_run(stage, out_dir)
             files = moved_paths(files, stage, Path(out_dir))
             result.files = moved_paths(dict(result.files), stage, Path(out_dir))
         if picture is not None:
@@ -326,7 +328,7 @@ def run_recipe(recipe: "Recipe", backend: BackendRef = "sim", out_dir: str | Pat
     except BaseException as exc:
         failed_run(exc, stage, out_dir)
         raise
-    return RunOutcome(the_plan, result, files, report)
+    return RunOutcome(the_plan, result, files, report, replaced)
 
 
 def dry_run(recipe: "Recipe", backend: BackendRef = "sim", *, port: str | None = None,

@@ -107,6 +107,7 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
     for k, v in out.result.summary.items():
         typer.echo(f"{k.ljust(width)}  {_fmt(v)}")
     if output is not None:
-        typer.echo(f"wrote {', '.join(sorted(k for k in out.files if k != 'plot'))} in {output}", err=True)
+        typer.echo(f"wrote {', '.join(sorted(k for k in out.files if k != 'plot'))} in {output}"
+                   + (" (the earlier run there replaced whole)" if out.replaced else ""), err=True)
     if plot is not None:
         typer.echo(f"wrote {plot}", err=True)
