@@ -276,3 +276,29 @@ def test_a_valid_campaign_still_runs(tmp_path):
                           "process.duration_s=0.3"])
     res = run_campaign(r, tmp_path / "c", "sim", executor="inline", keep_run_files=False)
     assert res.counts == {"done": 18}
+
+
+def test_a_measured_campaign_checks_every_plan_before_the_first_part(tmp_path, monkeypatch):
+    """A measured campaign runs one part at a time and waits for its measurement: a level whose plan breaks
+    a machine: limit is refused before the first part is set up, not at its turn."""
+    import finplan.campaign.single as single
+    from finplan.campaign.measured import run_measured
+    from finplan.recipe import recipe_from_dict
+
+    def run_recipe(*_a, **_k):
+        raise AssertionError("a run started")
+
+    monkeypatch.setattr(single, "run_recipe", run_recipe)
+    exp = {"array": "L4", "source": "measured", "response": "ra_um", "goal": "smaller", "randomize": False,
+           "measure": {"ra_um": {"min": 0, "max": 50}},
+           "factors": {"feed_mm_s": {"key": "motion.feed_mm_s", "levels": [10, 80]},
+                       "stepover_mm": {"key": "path.stepover_mm", "levels": [1.0, 1.5]}}}
+    r = recipe_from_dict({
+        "name": "measured", "surface": str(SURFACES / "die.json"), "tool": {"diameter_mm": 4},
+        "path": {"pattern": "zigzag", "stepover_mm": 1.0, "region": {"box_mm": [[-3, -3], [3, 3]]}},
+        "motion": {"feed_mm_s": 20, "accel_mm_s2": 500}, "machine": {"max_feed_mm_s": 50},
+        "experiment": exp})
+    with pytest.raises(LimitError, match=r"exceeds machine\.max_feed_mm_s 50.*\(run 3: feed_mm_s=80.*run 4 is "
+                                         r"invalid too\); no run was started"):
+        run_measured(r, tmp_path / "c", "sim")
+    assert not (tmp_path / "c" / "campaign.sqlite").exists()

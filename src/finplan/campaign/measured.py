@@ -442,7 +442,7 @@ def run_measured(recipe: "Recipe", folder: str | Path, backend: Any = "sim", *, 
     responses = responses_of(exp)
     design = design_campaign(recipe)
     be = resolve_backend(backend)
-    check_runs(recipe, design, be)
+    check_runs(recipe, design, be, plans=True)  # every variant's plan too, before the first part is set up
     name = backend if isinstance(backend, str) else str(getattr(be, "name", type(be).__name__))
     if getattr(be, "capabilities", None) is not None:
         from ..backends import effective_capabilities
@@ -671,7 +671,8 @@ def confirm_campaign(recipe: "Recipe", folder: str | Path, backend: Any = "sim",
                                           overrides))
         from .runner import CampaignDesign
 
-        check_runs(recipe, CampaignDesign(design.design, design.goal, tuple(planned)), be)
+        check_runs(recipe, CampaignDesign(design.design, design.goal, tuple(planned)), be, plans=True,
+                   planner=planner)
         store.add_runs(planned)
         executed, waiting, failed = 0, None, None
         for p in planned:
