@@ -221,3 +221,33 @@ def test_pchip_is_scipys_bit_for_bit(seed):
     assert np.array_equal(PchipInterpolator(x, y)(q[5]), Ref(x, y)(q[5]))
     with pytest.raises(ValueError):
         PchipInterpolator(x[::-1], y)
+
+
+# -- the CSV rows: 6-decimal columns written a word at a time -----------------------------------------
+
+@pytest.mark.parametrize("seed", range(6))
+def test_join_rows_words_are_percent_f(seed):
+    from finplan.program.fixedfmt import const_block, fixed_column, int_block
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 3000))
+    cols = []
+    for _ in range(int(rng.integers(1, 7))):
+        x = rng.normal(0, 10.0 ** rng.uniform(-7, 9.5), n)
+        x[rng.random(n) < 0.1] = -1e-9  # -0.000000
+        x[rng.random(n) < 0.1] = 0.0078125 * rng.integers(-9999, 9999)  # exact ties
+        x[rng.random(n) < 0.05] = np.round(x[rng.random(n) < 2][: int((rng.random(n) < 0.05).sum())], 3) \
+            if False else 123456789.5
+        cols.append(x)
+    seg = rng.integers(-5, 10 ** int(rng.integers(1, 12)), n)
+    for sep, end, with_int, tail in ((",", "\n", True, "4.000000,flat"), (",", "\n", False, ""), (" ", ";\n", False, ""),
+                                     ("", "\n", True, "")):
+        blocks = [fixed_column(x, 6) for x in cols] + ([int_block(seg)] if with_int else [])
+        if tail:
+            blocks.append(const_block(tail, n))
+        got = join_rows(blocks, sep=sep, end=end).decode()
+        rows = []
+        for i in range(n):
+            fields = ["%.6f" % x[i] for x in cols] + ([str(seg[i])] if with_int else []) + ([tail] if tail else [])
+            rows.append(sep.join(fields) + end)
+        assert got == "".join(rows)

@@ -121,16 +121,19 @@ def fixed_column(x: np.ndarray, decimals: int, nan: str = "", signed_zero: bool 
     ax = np.abs(x)
     with np.errstate(over="ignore", invalid="ignore"):
         p = ax * (10.0 ** d)
-    if not (np.all(np.isfinite(p)) and float(p.max()) < _EXACT_LIMIT):
+    pmax = float(p.max())
+    if not pmax < _EXACT_LIMIT:  # False for a NaN or an infinity too (p >= 0)
         return _python_fixed(x, d, nan, signed_zero)
     q = np.rint(p)
-    r = p - q  # exact: q is within a half of p
-    near_half = np.abs(np.abs(r) - 0.5) <= np.spacing(p)
+    r = np.abs(p - q)  # exact: q is within a half of p
     q = q.astype(np.int64)
-    if near_half.any():
-        fmt = f"%.{d}f"
-        idx = np.flatnonzero(near_half)
-        q[idx] = [int((fmt % v).replace(".", "")) for v in ax[idx].tolist()]
+    # a fraction within a float spacing of a half: spacing(p) <= spacing(pmax), so only r >= 0.5 - that
+    near = np.flatnonzero(r >= 0.5 - float(np.spacing(pmax)))
+    if len(near):
+        near = near[np.abs(r[near] - 0.5) <= np.spacing(p[near])]
+        if len(near):
+            fmt = f"%.{d}f"
+            q[near] = [int((fmt % v).replace(".", "")) for v in ax[near].tolist()]
     negative = np.signbit(x) if signed_zero else np.signbit(x) & (q != 0)
     return _Fixed(q, negative, d)
 
@@ -174,33 +177,88 @@ def const_block(text: str, n: int) -> np.ndarray:
     return np.broadcast_to(row, (n, len(row)))
 
 
+def _words(texts: list[str]) -> np.ndarray:
+    """(len(texts),) uint32 whose 4 bytes in memory are the 4 ASCII characters of each text."""
+    return np.frombuffer("".join(texts).encode("ascii"), np.uint32).copy()
+
+
+#: the fraction of a 6-decimal value as two words: ``.ddd`` and ``ddd`` + the field's separator
+_DOT3 = _words([f".{k:03d}" for k in range(1000)])
+_D3_AFTER: dict[bytes, np.ndarray] = {}
+#: the word with ``-`` in its first byte (ORed into a field's first word, whose first byte is NUL)
+_MINUS_WORD = np.frombuffer(b"-\0\0\0", np.uint32)[0]
+
+
+def _d3_after(sep: bytes) -> np.ndarray:
+    if sep not in _D3_AFTER:
+        _D3_AFTER[sep] = _words([f"{k:03d}" + sep.decode("ascii") for k in range(1000)])
+    return _D3_AFTER[sep]
+
+
+def _word_groups(f: _Fixed) -> int:
+    """Words for the sign and integer digits of a 6-decimal column: the first holds at most 3 digits."""
+    top = int(f.ip.max()) if len(f.ip) else 0
+    return max(1, (len(str(top)) + 1 + 3) // 4)
+
+
+def _write_words(out32: np.ndarray, f: _Fixed, groups: int, after: bytes) -> None:
+    """A 6-decimal column as whole words into ``out32`` ((n, groups + 2) uint32): sign and integer part
+    right-aligned in ``groups`` words (NUL-padded), then ``.ddd`` and ``ddd<after>``."""
+    ip = f.ip
+    higher = np.zeros(len(ip), bool)
+    for g in range(groups - 1, -1, -1):
+        v = (ip // 10 ** (4 * g)) % 10000 if g else ip % 10000
+        blank = _NL0 if g == 0 else _NL
+        w = np.where(higher, _ZF[v], blank[v]) if g < groups - 1 else blank[v]
+        if g == groups - 1:
+            w = np.where(f.negative, w | _MINUS_WORD, w)
+        out32[:, groups - 1 - g] = w
+        if g:
+            higher |= v != 0
+    hi, lo = np.divmod(f.fp, 1000)
+    out32[:, groups] = _DOT3[hi]
+    out32[:, groups + 1] = _d3_after(after)[lo]
+
+
 def join_rows(blocks: Sequence["np.ndarray | _Fixed | _Repr"], sep: str = ",", end: str = "\n") -> bytes:
     """The rows of ``blocks`` (each (n, w_i) uint8, NUL-padded, or a :func:`fixed_column`) joined by ``sep``,
     each row ended by ``end``.
 
-    NUL bytes are padding and are dropped; no block may hold text with a NUL.  A
-    :func:`fixed_column` is written straight into the row buffer.
+    NUL bytes are padding and are dropped; no block may hold text with a NUL.  Each field and the
+    separator after it take a slot of whole 4-byte words in a NUL-filled row buffer; a 6-decimal
+    :func:`fixed_column` with a one-character separator after it is written a word at a time (its
+    4-digit groups, ``.ddd`` and ``ddd,`` straight from tables), any other field byte by byte.
     """
     if not blocks:
         return b""
     n = blocks[0].shape[0]
     s, e = sep.encode("ascii"), end.encode("ascii")
-    width = sum(b.shape[1] for b in blocks) + len(s) * (len(blocks) - 1) + len(e)
-    buf = np.empty((n, width), np.uint8)  # every byte is written below
+    plan = []
     at = 0
     for i, b in enumerate(blocks):
         if b.shape[0] != n:
             raise ValueError(f"join_rows: block {i} has {b.shape[0]} rows, expected {n}")
-        if i and s:
-            buf[:, at:at + len(s)] = np.frombuffer(s, np.uint8)
-            at += len(s)
-        if isinstance(b, (_Fixed, _Repr)):
-            b.write(buf[:, at:at + b.shape[1]])
+        after = e if i == len(blocks) - 1 else s
+        if isinstance(b, _Fixed) and b.decimals == 6 and len(after) == 1:
+            groups = _word_groups(b)
+            plan.append((b, at, groups, after))
+            at += 4 * (groups + 2)
         else:
-            buf[:, at:at + b.shape[1]] = b
-        at += b.shape[1]
-    if e:
-        buf[:, at:at + len(e)] = np.frombuffer(e, np.uint8)
+            plan.append((b, at, None, after))
+            at += -(-(b.shape[1] + len(after)) // 4) * 4
+    buf = np.zeros((n, at), np.uint8)
+    buf32 = buf.view(np.uint32)
+    for b, a, groups, after in plan:
+        if groups is not None:
+            _write_words(buf32[:, a // 4:a // 4 + groups + 2], b, groups, after)
+            continue
+        w = b.shape[1]
+        if isinstance(b, (_Fixed, _Repr)):
+            b.write(buf[:, a:a + w])
+        else:
+            buf[:, a:a + w] = b
+        if after:
+            buf[:, a + w:a + w + len(after)] = np.frombuffer(after, np.uint8)
     return buf.tobytes().translate(None, b"\0")  # bytes.translate deletes in one C pass, ~1.7x a boolean mask
 
 
