@@ -145,3 +145,71 @@ def test_trace_csv_of_a_run_is_savetxts():
     text = trace_csv(res.trace)
     data = np.column_stack([np.asarray(v, float) for v in res.trace.values()])
     assert text == ",".join(res.trace) + "\n" + _savetxt(data, 9)
+
+
+def _recipes():
+    import glob
+    import os
+
+    root = os.path.join(os.path.dirname(__file__), "..", "recipes")
+    return sorted(glob.glob(os.path.join(root, "*.yaml")))
+
+
+def test_recipe_yaml_through_libyaml_is_pythons_bytes():
+    """Recipe.to_yaml (libyaml's emitter where the strings allow) writes what yaml.safe_dump writes, for every
+    shipped recipe that loads, and for one whose name needs the pure-Python emitter (an emoji, a tab)."""
+    import yaml
+
+    from finplan.errors import RecipeError
+    from finplan.recipe import load_recipe
+
+    checked = 0
+    for path in _recipes():
+        try:
+            r = load_recipe(path)
+        except RecipeError:  # factor files, not recipes
+            continue
+        assert r.to_yaml() == yaml.safe_dump(r.to_dict(), sort_keys=False, allow_unicode=True), path
+        checked += 1
+    assert checked >= 10
+    odd = load_recipe(_recipes()[0], ["name=\"polish \U0001F600\\tpass " + "x" * 90 + "\""])
+    assert odd.to_yaml() == yaml.safe_dump(odd.to_dict(), sort_keys=False, allow_unicode=True)
+
+
+def test_libyaml_and_python_emitters_agree_wherever_the_strings_are_plain():
+    """Random nested data whose strings pass recipe._plain_strings (quotes, YAML indicators, non-ASCII
+    letters, newlines, lengths around the 80-column fold): both emitters give the same bytes."""
+    import math
+    import random
+
+    import yaml
+
+    from finplan.recipe import _plain_strings
+
+    if not getattr(yaml, "__with_libyaml__", False):
+        pytest.skip("PyYAML without libyaml")
+    rnd = random.Random(4)
+    alphabet = "abc xyz-_:#'\"{}[],&*!|>%@`\n\\\u00e9\u20ac\u00a0\u3000\u00fc\u4e2d\U0001F600\u2028\u0085\t\x7f\ufeff?-"
+
+    def text():
+        while True:
+            s = "".join(rnd.choice(alphabet) for _ in range(rnd.choice([0, 1, 5, 20, 79, 80, 81, 150])))
+            if _plain_strings(s):
+                return s
+
+    def value(depth=0):
+        c = rnd.random()
+        if depth < 3 and c < 0.15:
+            return {text()[:10] or "k": value(depth + 1) for _ in range(rnd.randint(0, 3))}
+        if depth < 3 and c < 0.3:
+            return [value(depth + 1) for _ in range(rnd.randint(0, 3))]
+        if c < 0.6:
+            return text()
+        return rnd.choice([None, True, 0.1, 1e-9, -0.0, math.inf, math.nan, 1 / 3, 12, -(10 ** 20)])
+
+    for _ in range(600):
+        d = {"recipe": 1, "name": text(), "x": value(), "y": value()}
+        assert _plain_strings(d)
+        assert (yaml.dump(d, Dumper=yaml.CSafeDumper, sort_keys=False, allow_unicode=True)
+                == yaml.safe_dump(d, sort_keys=False, allow_unicode=True))
+    assert not _plain_strings({"name": "tab\there"}) and not _plain_strings(["\U0001F600"])

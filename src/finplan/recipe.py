@@ -223,7 +223,13 @@ class Recipe:
         return to_plain(self)
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.to_dict(), sort_keys=False, allow_unicode=True)
+        data = self.to_dict()
+        # libyaml's emitter writes PyYAML's bytes (about 3x faster) when every string is printable text of
+        # the basic plane (newlines allowed); anything else goes through the pure-Python emitter
+        dumper = getattr(yaml, "CSafeDumper", None)
+        if dumper is not None and _plain_strings(data):
+            return yaml.dump(data, Dumper=dumper, sort_keys=False, allow_unicode=True)
+        return yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> "Recipe":
         """A new recipe with dotted keys set to values (as campaigns do); validated like the file."""
@@ -232,6 +238,18 @@ class Recipe:
             _set_dotted(raw, key, value, self.source)
         ctx = BuildContext(source=self.source, base_dir=self.base_dir, override_keys=frozenset(overrides))
         return _finish(raw, ctx)
+
+
+def _plain_strings(data: Any) -> bool:
+    """True if every string (key or value) in ``data`` is printable text of the basic multilingual plane,
+    newlines allowed: where libyaml's emitter and PyYAML's agree byte for byte (tests/test_perf_sim.py)."""
+    if isinstance(data, str):
+        return data.replace("\n", "").isprintable() and (not data or max(data) <= "\uffff")
+    if isinstance(data, dict):
+        return all(_plain_strings(k) and _plain_strings(v) for k, v in data.items())
+    if isinstance(data, (list, tuple)):
+        return all(_plain_strings(v) for v in data)
+    return True
 
 
 def _set_dotted(raw: dict[str, Any], key: str, value: Any, source: str) -> None:
