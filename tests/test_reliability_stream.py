@@ -336,6 +336,8 @@ class StopAwareHardware:
 
         hang_s = plan.recipe.process.gains.get("fake_hang")
         if hang_s:
+            with open(Path(options.out_dir).parent / "started.txt", "a") as fh:
+                fh.write(f"{os.getpid()}\n")
             end = time.monotonic() + hang_s
             while time.monotonic() < end:
                 stop = getattr(options, "stop", None)
@@ -347,16 +349,73 @@ class StopAwareHardware:
         return FakeBackend().run(plan, options)
 
 
+def hang_recipe(ok: str = "ok"):
+    """An L4 campaign on a fake hardware backend whose runs at mode level 'hang' (2 of 4) hang for 120 s."""
+    gains = {"ok": {}, "hang": {"fake_hang": 120}}
+    factors = {"feed": {"key": "motion.feed_mm_s", "levels": [12.5, 25]},
+               "mode": {"ok": {"process.gains": gains[ok]}, "hang": {"process.gains": gains["hang"]}}}
+    return recipe_from_dict({"name": "camp", "surface": str(SURFACES / "die.json"),
+                             "machine": {"max_feed_mm_s": 50},
+                             "experiment": {"array": "L4", "response": "ra_um", "goal": "smaller",
+                                            "factors": factors}})
+
+
 def test_a_campaign_timeout_stops_a_hardware_run_instead_of_killing_it(tmp_path):
     from campaign_fakes import fake_plan
     from finplan.campaign.runner import run_campaign
 
-    factors = {"feed": {"key": "motion.feed_mm_s", "levels": [12.5, 25]},
-               "mode": {"ok": {"process.gains": {}}, "hang": {"process.gains": {"fake_hang": 120}}}}
-    r = recipe_from_dict({"name": "camp", "surface": str(SURFACES / "die.json"), "machine": {"max_feed_mm_s": 50},
-                          "experiment": {"array": "L4", "response": "ra_um", "goal": "smaller", "factors": factors}})
-    res = run_campaign(r, tmp_path / "c", StopAwareHardware, planner=fake_plan, executor="local", jobs=1,
-                       execute=True, timeout_s=3.0)
+    res = run_campaign(hang_recipe(), tmp_path / "c", StopAwareHardware, planner=fake_plan, executor="local",
+                       jobs=1, execute=True, timeout_s=3.0)
     assert res.counts == {"done": 2, "timeout": 2}, [x.error for x in res.failed]
     notes = [p.read_text() for p in (tmp_path / "c").rglob("stopped.txt")]
     assert "".join(notes).splitlines() == ["terminated (SIGTERM)"] * 2, notes
+
+
+CAMPAIGN_DRIVER = """
+import sys
+sys.path.insert(0, {tests!r})
+from campaign_fakes import fake_plan
+from finplan.campaign.runner import run_campaign
+from test_reliability_stream import StopAwareHardware, hang_recipe
+if __name__ == "__main__":
+    run_campaign(hang_recipe("hang"), {out!r}, StopAwareHardware, planner=fake_plan, executor="local", jobs=1,
+                 execute=True)
+"""
+
+
+def test_sigterm_to_a_campaign_stops_its_hardware_run_before_the_worker_exits(tmp_path):
+    out = tmp_path / "c"
+    script = tmp_path / "campaign.py"
+    script.write_text(CAMPAIGN_DRIVER.format(tests=str(ROOT / "tests"), out=str(out)))
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    err = tmp_path / "stderr.txt"
+    with open(err, "wb") as fh:  # not a pipe: the orphaned worker holds it
+        proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.DEVNULL, stderr=fh)
+    pids: list[int] = []
+    try:
+        assert _wait_for(lambda: any(out.rglob("started.txt")) or proc.poll() is not None), "no run began"
+        assert proc.poll() is None, err.read_text()
+        pids = [int(x) for p in out.rglob("started.txt") for x in p.read_text().split()]
+        proc.send_signal(signal.SIGTERM)  # the campaign dies at once; its worker is orphaned mid-run
+        proc.wait(timeout=BOUND_S)
+        assert _wait_for(lambda: any(out.rglob("stopped.txt")))
+        notes = "".join(p.read_text() for p in out.rglob("stopped.txt"))
+        assert notes.splitlines() == ["terminated (SIGTERM)"], notes
+
+        def gone(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return True
+            return False
+
+        assert _wait_for(lambda: all(gone(pid) for pid in pids))  # and the worker ended after it
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass

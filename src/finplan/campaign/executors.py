@@ -58,11 +58,28 @@ def _outcome(key: str, status: str, error: str | None, wall_s: float) -> "TaskOu
     return TaskOutcome(key, status, None, error, wall_s)
 
 
-def _watch_parent(period_s: float = 0.5) -> None:
-    """Exit when the process that started this worker is gone (the campaign was killed).
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - someone else's process: it exists
+        return True
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):  # no /proc (macOS): os.kill said it exists
+        return True
+
+
+def _watch_parent(campaign_pid: int | None = None, period_s: float = 0.5) -> None:
+    """Exit when the campaign that started this worker is gone (it was killed).
 
     Without it a worker of a campaign killed with SIGKILL would finish (or, with a
-    hanging backend, never finish) its run as an orphan.
+    hanging backend, never finish) its run as an orphan.  The campaign's own pid
+    is watched: under ``forkserver`` the worker's parent is the fork server,
+    which outlives the campaign as long as a worker holds its pipe.
     """
     import threading
 
@@ -71,7 +88,7 @@ def _watch_parent(period_s: float = 0.5) -> None:
     def watch() -> None:
         while True:
             time.sleep(period_s)
-            if os.getppid() != parent:
+            if os.getppid() != parent or (campaign_pid is not None and not _alive(campaign_pid)):
                 # SIGTERM to itself first: a run that moves hardware stops the machine on it (feed hold and
                 # reset, the robot program's stop) and ends the process; anything else dies at once
                 from .single import STOP_WAIT_S
@@ -83,7 +100,7 @@ def _watch_parent(period_s: float = 0.5) -> None:
     threading.Thread(target=watch, name="finplan-parent-watch", daemon=True).start()
 
 
-def _worker_main(conn: Any) -> None:
+def _worker_main(conn: Any, campaign_pid: int | None = None) -> None:
     """Loop of a pool worker: receive a task, warm up, say it has begun, send its outcome.
 
     Messages to the campaign: ``("started", key)`` once the task is unpickled and
@@ -95,7 +112,7 @@ def _worker_main(conn: Any) -> None:
     from .runner import execute_task, prepare_worker
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the workers
-    _watch_parent()
+    _watch_parent(campaign_pid)
     while True:
         try:
             data = conn.recv_bytes()
@@ -128,7 +145,8 @@ def _worker_main(conn: Any) -> None:
 class _Worker:
     def __init__(self, ctx: Any) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=_worker_main, args=(child,), daemon=True, name="finplan-campaign-worker")
+        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True,
+                                name="finplan-campaign-worker")
         self.proc.start()
         child.close()
         self.task: "RunTask | None" = None
