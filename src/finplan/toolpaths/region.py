@@ -116,7 +116,7 @@ class Chart:
         curv = 0.0
         with np.errstate(invalid="ignore"):
             for axis, d in ((0, da), (1, db)):
-                if d <= 0:
+                if d <= TOL.length_mm:  # a region of no width along this axis: no chord to measure
                     continue
                 dp = np.diff(p, axis=axis)
                 seg = np.linalg.norm(dp, axis=-1)
