@@ -114,8 +114,10 @@ def validate_net(degree_u: int, degree_v: int, knots_u: Any, knots_v: Any, ctrl:
 def _parallel(su: FloatArray, sv: FloatArray, norm: FloatArray) -> Any:
     """(...) bool: where ``S_u`` and ``S_v`` (..., 3) give no normal: ``|S_u x S_v|`` (``norm``) zero, or
     at most ``TOL.angle_rad`` (the sine of their angle) times ``|S_u| |S_v|`` (parallel)."""
-    scale = np.linalg.norm(su, axis=-1) * np.linalg.norm(sv, axis=-1)
-    return ~(norm > TOL.angle_rad * scale) | ~(norm > 0)
+    # squared lengths by columns: a reduction over the short last axis is several times slower
+    su2 = su[..., 0] * su[..., 0] + su[..., 1] * su[..., 1] + su[..., 2] * su[..., 2]
+    sv2 = sv[..., 0] * sv[..., 0] + sv[..., 1] * sv[..., 1] + sv[..., 2] * sv[..., 2]
+    return ~(norm > TOL.angle_rad * np.sqrt(su2 * sv2)) | ~(norm > 0)
 
 
 class NurbsSurface(Surface):
@@ -199,8 +201,8 @@ class NurbsSurface(Surface):
             # quotient rule on the homogeneous form: S_u = (A_u - w_u S) / w
             su = (hu[:, :3] - hu[:, 3:4] * s) / w * (self._dom_u[1] - self._dom_u[0])
             sv = (hv[:, :3] - hv[:, 3:4] * s) / w * (self._dom_v[1] - self._dom_v[0])
-        ok = np.isfinite(s).all(axis=1) & np.isfinite(su).all(axis=1) & np.isfinite(sv).all(axis=1)
-        if not ok.all():
+        if not (np.isfinite(s).all() and np.isfinite(su).all() and np.isfinite(sv).all()):
+            ok = np.isfinite(s).all(axis=1) & np.isfinite(su).all(axis=1) & np.isfinite(sv).all(axis=1)
             k = int(np.argmin(ok))
             uk, vk = self._unit_params(xi[k])
             raise SurfaceError(f"{self.source or 'surface'}: the surface or its derivatives overflow at "
