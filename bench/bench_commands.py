@@ -15,8 +15,11 @@ before and after.
 2. The marginal cost per path point of the command (order 8 less order 5,
    over the points added) against geomdl's evaluation of one point and normal
    (goal: at least 60x geomdl's speed), and on the STL recipe
-   (``recipes/die-stl-hilbert.yaml``) against the raw embree ray cast of the
-   same points (goal: within 3x).
+   (``recipes/die-stl-hilbert.yaml``, order 9 less order 6: its order-8
+   command takes about 1.5 s, of which the 63,000 added points are only 0.2 s,
+   within the noise of a loaded machine) against the raw embree ray cast of the
+   same points (goal: within 3x).  The difference of two sizes removes every
+   fixed cost (start-up, imports, the mesh load) from the marginal.
 3. Start-up: ``finplan --version`` against ``python -c "import typer"``
    (goal: within 1.5x), best of N.
 4. The G-code limits check's reader on the order-8 program the command wrote:
@@ -43,6 +46,8 @@ sys.path.insert(0, str(ROOT / "src"))
 NURBS_RECIPE = ROOT / "recipes" / "die-hilbert5.yaml"
 STL_RECIPE = ROOT / "recipes" / "die-stl-hilbert.yaml"
 FORMATS = (".csv", ".parquet", ".json", ".ngc")
+#: Hilbert orders of the STL marginal (the larger less the smaller)
+STL_ORDERS = (9, 6)
 
 
 def finplan_exe() -> list[str]:
@@ -50,14 +55,30 @@ def finplan_exe() -> list[str]:
     return [exe] if exe else [sys.executable, "-m", "finplan"]
 
 
+#: the commands' environment: as a user's, with Python's bytecode cache on (PYTHONDONTWRITEBYTECODE, set
+#: in some sandboxes, would recompile all of finplan's modules at every start: 0.1-0.2 s of each command)
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def run(cmd: list[str]) -> float:
     """Wall time of one subprocess run [s]; a failure stops the benchmark with its stderr."""
     t = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=ENV)
     dt = time.perf_counter() - t
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr}")
     return dt
+
+
+def cpu_time(fn, children: bool = False) -> float:
+    """User + system CPU time of ``fn()`` [s]: of this process, or of the subprocesses it waits for."""
+    import resource
+
+    who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
+    a = resource.getrusage(who)
+    fn()
+    b = resource.getrusage(who)
+    return (b.ru_utime - a.ru_utime) + (b.ru_stime - a.ru_stime)
 
 
 def best_of_each(fns: dict, repeat: int, warm: bool = True) -> dict:
@@ -126,6 +147,11 @@ def bench_writers(tmp: Path, repeat: int) -> dict:
           f"(the CSV command less the plan: {t['.csv'] - t['plan']:.3f} s, start-up and imports included)")
     print(f"    bare pyarrow write_table of the same arrays: {t['pyarrow']:.3f} s "
           f"(the Parquet command less the plan: {t['.parquet'] - t['plan']:.3f} s)")
+    cpu_plan = min(cpu_time(lambda: plan(r8)) for _ in range(2))
+    cpu = {ext: min(cpu_time(lambda c=c: run(c), children=True) for _ in range(2)) for ext, c in cmds.items()}
+    print("    in CPU time (user + system, best of 2; less sensitive to the machine's load): the plan "
+          f"{cpu_plan:.3f} s; " + ", ".join(f"{ext[1:]} {cpu[ext]:.3f} s = {cpu[ext] / cpu_plan:.2f}x"
+                                            for ext in FORMATS))
     p5 = plan(load_recipe(NURBS_RECIPE, ["path.order=5"]))
     return {"t": t, "points8": p8.toolpath.n, "points5": p5.toolpath.n, "samples8": tr.n,
             "samples5": p5.trajectory.n, "plan8": p8}
@@ -169,9 +195,10 @@ def bench_marginal_stl(tmp: Path, repeat: int) -> None:
     from finplan.recipe import load_recipe
 
     warnings.simplefilter("ignore")
-    r8 = load_recipe(STL_RECIPE, ["path.order=8"])
+    hi_order, lo_order = STL_ORDERS
+    r8 = load_recipe(STL_RECIPE, [f"path.order={hi_order}"])
     p8 = plan(r8)
-    n5 = plan(load_recipe(STL_RECIPE, ["path.order=5"])).toolpath.n
+    n5 = plan(load_recipe(STL_RECIPE, [f"path.order={lo_order}"])).toolpath.n
     surf = p8.surface
     xy = p8.toolpath.points_mm[:, :2]
     lo, hi = surf.bounds_mm
@@ -181,14 +208,15 @@ def bench_marginal_stl(tmp: Path, repeat: int) -> None:
     fns = {"ray": lambda: ray.intersects_id(origins, dirs, multiple_hits=False, return_locations=False),
            "plan": lambda: plan(r8)}
     for ext in (".csv", ".parquet"):
-        fns[ext] = lambda ext=ext: run(generate_cmd(STL_RECIPE, 8, tmp / f"stl8{ext}"))
-        fns[f"o5{ext}"] = lambda ext=ext: run(generate_cmd(STL_RECIPE, 5, tmp / f"stl5{ext}"))
+        fns[ext] = lambda ext=ext: run(generate_cmd(STL_RECIPE, hi_order, tmp / f"stl8{ext}"))
+        fns[f"o5{ext}"] = lambda ext=ext: run(generate_cmd(STL_RECIPE, lo_order, tmp / f"stl5{ext}"))
     t = best_of_each(fns, repeat)
     dn = p8.toolpath.n - n5
     per_ray = t["ray"] / len(xy)
     engine = type(ray).__module__.rsplit(".", 1)[-1]
-    print(f"[2b] the same on the {len(surf.mesh.faces):,}-face die STL ({engine}), {p8.toolpath.n:,} path points, "
-          f"{p8.trajectory.n:,} samples:")
+    print(f"[2b] the same on the {len(surf.mesh.faces):,}-face die STL ({engine}), order {hi_order} less order "
+          f"{lo_order} ({dn:,} points added; order {hi_order}: {p8.toolpath.n:,} path points, "
+          f"{p8.trajectory.n:,} samples):")
     print(f"    raw ray cast of the same points (intersects_id): {per_ray * 1e6:.2f} us per point; "
           f"the plan alone {t['plan']:.3f} s")
     for ext in (".csv", ".parquet"):

@@ -236,8 +236,7 @@ def test_join_rows_words_are_percent_f(seed):
         x = rng.normal(0, 10.0 ** rng.uniform(-7, 9.5), n)
         x[rng.random(n) < 0.1] = -1e-9  # -0.000000
         x[rng.random(n) < 0.1] = 0.0078125 * rng.integers(-9999, 9999)  # exact ties
-        x[rng.random(n) < 0.05] = np.round(x[rng.random(n) < 2][: int((rng.random(n) < 0.05).sum())], 3) \
-            if False else 123456789.5
+        x[rng.random(n) < 0.05] = -123456789.5  # 9 integer digits: three words
         cols.append(x)
     seg = rng.integers(-5, 10 ** int(rng.integers(1, 12)), n)
     for sep, end, with_int, tail in ((",", "\n", True, "4.000000,flat"), (",", "\n", False, ""), (" ", ";\n", False, ""),

@@ -71,23 +71,31 @@ def _interval(t: np.ndarray, k: int, x: np.ndarray) -> tuple[np.ndarray, np.ndar
     return np.where(inside, ell, k), inside
 
 
-def _evaluate3_numpy(xi, tu, tv, ku, kv, nv, c, out, out_u, out_v):
+def _evaluate3_numpy(xi, tu, tv, ku, kv, nv, ct, out, out_u, out_v):
+    """The value and both partials of the points ``xi`` (n, 2) into out, out_u, out_v (n, C).
+
+    ``ct`` is the (C, nu nv) transposed coefficient table: the sums run over contiguous (n,) rows,
+    one per trailing value, term by term in scipy's order (``0 + c f_00``, then ``+ c f_01``, ...).
+    """
     x, y = xi[:, 0], xi[:, 1]
     iu, in_u = _interval(tu, ku, x)
     iv, in_v = _interval(tv, kv, y)
     xs, ys = np.where(in_u, x, tu[ku]), np.where(in_v, y, tv[kv])
     bu, bu1 = _basis_pair(tu, xs, ku, iu)
     bv, bv1 = _basis_pair(tv, ys, kv, iv)
-    out[:] = 0.0
-    out_u[:] = 0.0
-    out_v[:] = 0.0
+    n = len(x)
+    acc = np.zeros((3, ct.shape[0], n))
+    tmp = np.empty((ct.shape[0], n))
     for a in range(ku + 1):
         base = (iu - ku + a) * nv + iv - kv
         for b in range(kv + 1):
-            g = c.take(base + b, axis=0)
-            out += g * (bu[a] * bv[b])[:, None]
-            out_u += g * (bu1[a] * bv[b])[:, None]
-            out_v += g * (bu[a] * bv1[b])[:, None]
+            g = ct.take(base + b, axis=1)
+            for s, f in enumerate((bu[a] * bv[b], bu1[a] * bv[b], bu[a] * bv1[b])):
+                np.multiply(g, f, out=tmp)
+                np.add(acc[s], tmp, out=acc[s])
+    out[:] = acc[0].T
+    out_u[:] = acc[1].T
+    out_v[:] = acc[2].T
     bad = ~(in_u & in_v)
     if bad.any():
         out[bad] = out_u[bad] = out_v[bad] = np.nan
@@ -111,6 +119,7 @@ class TensorBSpline:
             raise ValueError(f"TensorBSpline needs (nu, nv, C) coefficients, got shape {c.shape}")
         self.shape = c.shape
         self.c = np.ascontiguousarray(c.reshape(c.shape[0] * c.shape[1], c.shape[2]))
+        self._ct = np.ascontiguousarray(self.c.T)  # (C, nu nv): the sums run along contiguous rows
         self.ku, self.kv = int(degrees[0]), int(degrees[1])
         self._memo: tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]] | None = None
 
@@ -126,7 +135,7 @@ class TensorBSpline:
         out, out_u, out_v = np.empty((n, nc)), np.empty((n, nc)), np.empty((n, nc))
         for a in range(0, n, BLOCK):
             b = min(a + BLOCK, n)
-            _evaluate3_numpy(xi[a:b], self.tu, self.tv, self.ku, self.kv, self.shape[1], self.c,
+            _evaluate3_numpy(xi[a:b], self.tu, self.tv, self.ku, self.kv, self.shape[1], self._ct,
                              out[a:b], out_u[a:b], out_v[a:b])
         return out, out_u, out_v
 
