@@ -302,3 +302,26 @@ def test_a_measured_campaign_checks_every_plan_before_the_first_part(tmp_path, m
                                          r"invalid too\); no run was started"):
         run_measured(r, tmp_path / "c", "sim")
     assert not (tmp_path / "c" / "campaign.sqlite").exists()
+
+
+def test_robot_programs_check_their_approach_and_retract_against_the_workspace(cli, tmp_path):
+    """A URScript program's approach and retract (safe_height_mm back along the tool axis, not in the
+    trajectory) against machine.workspace_mm: the saddle's path tops at z 6.7 mm, its approach at 13.3."""
+    robot = ["--set", "robot={model: ur10, base: {xyz_mm: [-660, 0, -112]}}"]
+    out = tmp_path / "p.script"
+    code, _, stderr = cli("path", "generate", SADDLE, "-o", out, *robot,
+                          "--set", "machine.workspace_mm=[[-100,-100,-20],[100,100,10]]")
+    line = one_error(code, stderr, "approach/retract z 13.2629 mm at (x 47.7308, y -58.54, z 13.2629 mm) and 1 more "
+                                   "point exceeds machine.workspace_mm max z 10", "nothing was written")
+    assert "path point" not in line
+    assert not out.exists()
+
+
+def test_lift_points_are_the_robot_programs_approach_and_retract():
+    from finplan.limits import lift_points_mm
+    from finplan.planning import plan
+    from finplan.program.robotprog import approach_retract_T, tool_poses_T
+
+    tr = plan(load_recipe(RECIPES / "die-hilbert4.yaml")).trajectory
+    app, ret = approach_retract_T(tool_poses_T(tr), 12.5)
+    np.testing.assert_allclose(lift_points_mm(tr, 12.5), [app[:3, 3], ret[:3, 3]], atol=1e-9)

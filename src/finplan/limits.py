@@ -50,7 +50,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["LimitViolation", "LimitReport", "UncheckedLimitsWarning", "check_limits", "check_constants",
            "check_trajectory",
            "check_finite", "check_points", "check_program", "enforce_limits", "enforce_trajectory", "exceeds",
-           "has_limits",
+           "has_limits", "lift_points_mm",
            "unchecked_limits", "warn_unchecked", "LIMIT_RTOL", "LIMIT_NAMES"]
 
 #: relative slack on every limit (a value planned exactly at the limit passes)
@@ -137,9 +137,10 @@ class LimitViolation:
             return (f"program line {self.line}: {self.quantity} {self.value:.6g} {self.unit} {side} {self.key} "
                     f"{self.limit:.6g}{more}")
         where = ""
-        if self.index is not None:
+        if self.index is not None or self.point_mm is not None:  # a position of no path point: no index
             x, y, z = self.point_mm or (float("nan"),) * 3
-            where = f" at path point {self.index} (x {x:.6g}, y {y:.6g}, z {z:.6g} mm"
+            where = f" at path point {self.index} (" if self.index is not None else " at ("
+            where += f"x {x:.6g}, y {y:.6g}, z {z:.6g} mm"
             where += f", t {self.t_s:.6g} s)" if self.t_s is not None else ")"
             if self.count > 1:
                 where += f" and {self.count - 1} more point{'s' if self.count > 2 else ''}"
@@ -194,7 +195,11 @@ def _worst(quantity: str, unit: str, key: str, values: Any, limit: float, points
 
 def check_points(points_mm: Any, machine: "MachineSpec", t_s: Any = None,
                  what: str = "workspace") -> list[LimitViolation]:
-    """Workspace-box check of ``points_mm`` ((n, 3) float [mm]); one violation per breached box face."""
+    """Workspace-box check of ``points_mm`` ((n, 3) float [mm]); one violation per breached box face.
+
+    what : ``workspace`` for path points (the violation names its index), another name (``approach/retract``)
+        for positions that are no path point (the violation gives the position only).
+    """
     import numpy as np
 
     if machine.workspace_mm is None:
@@ -205,19 +210,22 @@ def check_points(points_mm: Any, machine: "MachineSpec", t_s: Any = None,
     t = np.full(len(p), np.nan) if t_s is None else np.asarray(t_s, float)
     lo, hi = (np.asarray(b, float) for b in machine.workspace_mm)
     out = []
+    on_path = what == "workspace"
     for axis, name in enumerate("xyz"):
         above = p[:, axis] > hi[axis] + TOL.length_mm
         if above.any():
             i = int(np.argmax(np.where(above, p[:, axis], -np.inf)))
             out.append(LimitViolation(f"{what} {name}", float(p[i, axis]), float(hi[axis]), "mm",
-                                      f"machine.workspace_mm max {name}", i, tuple(map(float, p[i])),
-                                      None if np.isnan(t[i]) else float(t[i]), int(above.sum())))
+                                      f"machine.workspace_mm max {name}", i if on_path else None,
+                                      tuple(map(float, p[i])), None if np.isnan(t[i]) else float(t[i]),
+                                      int(above.sum())))
         below = p[:, axis] < lo[axis] - TOL.length_mm
         if below.any():
             i = int(np.argmin(np.where(below, p[:, axis], np.inf)))
             out.append(LimitViolation(f"{what} {name}", float(p[i, axis]), float(lo[axis]), "mm",
-                                      f"machine.workspace_mm min {name}", i, tuple(map(float, p[i])),
-                                      None if np.isnan(t[i]) else float(t[i]), int(below.sum())))
+                                      f"machine.workspace_mm min {name}", i if on_path else None,
+                                      tuple(map(float, p[i])), None if np.isnan(t[i]) else float(t[i]),
+                                      int(below.sum())))
     return out
 
 
@@ -347,9 +355,27 @@ def enforce_limits(plan: "Plan", machine: "MachineSpec | None" = None,
     return report
 
 
+def lift_points_mm(trajectory: "Trajectory", lift_mm: float) -> Any:
+    """(2, 3) float - the approach and retract positions of a robot program [mm]: the first and the last
+    point moved ``lift_mm`` back along the tool axis (as :func:`finplan.program.robotprog.approach_retract_T`
+    does to the poses), in the trajectory's frame; (0, 3) for an empty trajectory."""
+    import numpy as np
+
+    if trajectory.n == 0:
+        return np.zeros((0, 3))
+    p = np.asarray(trajectory.points_mm, float)[[0, -1]]
+    w, x, y, z = np.asarray(trajectory.quats_wxyz, float)[[0, -1]].T
+    axis = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)  # tool z
+    return p - float(lift_mm) * axis
+
+
 def enforce_trajectory(trajectory: "Trajectory", recipe: "Recipe", program: str | None = None,
-                       outcome: str = "nothing was written", what: str = "the program") -> LimitReport:
+                       outcome: str = "nothing was written", what: str = "the program",
+                       extra_points_mm: Any = None) -> LimitReport:
     """The gate of a written program: the trajectory (and ``program``'s G-code moves) against ``recipe.machine``.
+
+    extra_points_mm : (m, 3) float - further positions the program visits (a robot program's approach
+        and retract, :func:`lift_points_mm`) checked against the workspace [mm].
 
     Raises :class:`~finplan.errors.LimitError` on any violation; warns
     (:class:`UncheckedLimitsWarning`) when the recipe sets no limit at all.
@@ -361,6 +387,8 @@ def enforce_trajectory(trajectory: "Trajectory", recipe: "Recipe", program: str 
     found = list(report.violations)
     if program is not None:
         found += check_program(program, recipe.machine)
+    if extra_points_mm is not None and not any(v.key == FINITE_KEY for v in found):
+        found += check_points(extra_points_mm, recipe.machine, what="approach/retract")
     report = LimitReport(report.checked, tuple(found))
     if not report.ok:
         raise LimitError(report.message(source, outcome))

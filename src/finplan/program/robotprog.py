@@ -310,9 +310,11 @@ def write_program_files(files: dict[str, str], path: Any, trajectory: "Trajector
     from pathlib import Path
 
     from ..fileio import write_text_atomic
-    from ..limits import enforce_trajectory
+    from ..limits import enforce_trajectory, lift_points_mm
 
-    enforce_trajectory(trajectory, recipe, what=what)
+    # the approach and retract poses (approach_retract_T) are no trajectory points: checked as well
+    enforce_trajectory(trajectory, recipe, what=what,
+                       extra_points_mm=lift_points_mm(trajectory, float(recipe.output.safe_height_mm)))
     p = Path(path)
     out = []
     for fname, text in files.items():

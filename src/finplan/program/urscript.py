@@ -167,9 +167,11 @@ def urscript_program(trajectory: "Trajectory", recipe: "Recipe", *, robot: Any =
 def write_urscript(trajectory: "Trajectory", recipe: "Recipe", path: Any, *, robot: Any = None, arm: Any = None,
                    joints_rad: np.ndarray | None = None) -> None:
     """Write :func:`urscript_program` to ``path`` (atomically) or an open text stream, after the limits gate."""
-    from ..limits import enforce_trajectory
+    from ..limits import enforce_trajectory, lift_points_mm
     from .gcode import write_program_text
 
     text = urscript_program(trajectory, recipe, robot=robot, arm=arm, joints_rad=joints_rad)
-    enforce_trajectory(trajectory, recipe, what="the URScript program")
+    # the approach and retract poses (approach_retract_T) are no trajectory points: checked as well
+    enforce_trajectory(trajectory, recipe, what="the URScript program",
+                       extra_points_mm=lift_points_mm(trajectory, float(recipe.output.safe_height_mm)))
     write_program_text(text, path)
