@@ -465,8 +465,8 @@ def stream_program(lines: list[ProgramLine], transport: Transport, log: Callable
             transport.write(b"!")  # at once, before anything else
             stamp("! feed hold (interrupted)")
             _stop(transport, reader, stamp, hold_wait_s)  # its ! again is harmless; then the reset
-        except BackendError as exc:  # the controller lost meanwhile: the interrupt goes on all the same
-            stamp(f"# {exc}")
+        except Exception as exc:  # noqa: BLE001 - the controller lost meanwhile: the interrupt goes on all the same
+            stamp(f"# {type(exc).__name__}: {exc}")
         raise
     return StreamResult(sent, ok, time.monotonic() - t0, max_fill)
 
