@@ -38,7 +38,8 @@ from typing import Any, Callable, Protocol
 
 from ..errors import BackendError, InputError
 
-__all__ = ["RX_BUFFER_BYTES", "INFLIGHT_MAX_BYTES", "LINE_MAX_CHARS", "StreamStopped", "Transport", "TcpTransport", "SerialTransport", "open_transport",
+__all__ = ["RX_BUFFER_BYTES", "INFLIGHT_MAX_BYTES", "LINE_MAX_CHARS", "StreamStopped", "Transport", "TcpTransport",
+           "SerialTransport", "open_transport",
            "prepare_program", "check_grbl", "ProgramLine", "StreamResult", "GrblError", "stream_program",
            "stream_text", "ERRORS", "ALARMS"]
 

@@ -62,7 +62,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..planning import Plan
     from ..recipe import Recipe
 
-__all__ = ["URBackend", "URError", "URStopped", "RobotState", "RobotMessage", "PrimaryParser", "PrimaryStream", "RtdeStream",
+__all__ = ["URBackend", "URError", "URStopped", "RobotState", "RobotMessage", "PrimaryParser", "PrimaryStream",
+           "RtdeStream",
            "ControllerAddress", "controller_address", "check_script", "script_poses", "stop_program",
            "ROBOT_MODES", "SAFETY_MODES", "PORTS"]
 
