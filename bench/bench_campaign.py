@@ -82,6 +82,7 @@ def main() -> None:
               f"(one run: mean {statistics.mean(walls):.3f} s, max {max(walls):.3f} s)")
     print(f"  speed-up of --jobs 2 over --jobs 1: {rates[2] / rates[1]:.2f}x")
     run_s = run_means[1]
+    references(recipe, run_s)
 
     print("\nOverhead per run (null backend, 18 runs, best of 3), against the sim run itself "
           f"({run_s * 1e3:.0f} ms):")
@@ -111,6 +112,45 @@ def main() -> None:
     print(f"\n  store (SQLite WAL, synchronous=FULL): {store * 1e3:.2f} ms/run = {store / run_s * 100:.1f} % of a run")
     print(f"  local pool --jobs 1 over inline: {(results['local pool --jobs 1'] - store) * 1e3:.2f} ms/run "
           f"(worker start-up and pickling included)")
+
+
+def references(recipe, run_s: float) -> None:
+    """One run against references measured here: the control loop alone (its inputs as arrays, the base
+    recipe's process over its trajectory's duration), simulate(), and the run folder's recipe.resolved.yaml
+    through libyaml's emitter against PyYAML's pure-Python one (the same bytes)."""
+    import yaml
+
+    from finplan.planning import plan
+    from finplan.sim.engine import simulate
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    from bench_sim import time_loop
+
+    p = plan(recipe)
+    dur = float(p.trajectory.duration_s)
+    loop_s = time_loop(recipe.process, dur, repeat=5)
+    sim_s = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        simulate(p.trajectory, recipe.process, recipe.tool, recipe.seed, bounds_mm=p.surface.bounds_mm)
+        sim_s = min(sim_s, time.perf_counter() - t0)
+
+    def best(fn, n=20):
+        b = math.inf
+        for _ in range(n):
+            t0 = time.perf_counter()
+            fn()
+            b = min(b, time.perf_counter() - t0)
+        return b
+
+    y_c = best(recipe.to_yaml)
+    y_py = best(lambda: yaml.safe_dump(recipe.to_dict(), sort_keys=False, allow_unicode=True))
+    print(f"\nOne run ({run_s * 1e3:.0f} ms in the worker: plan, simulate, run files) against references measured "
+          f"here, the base recipe ({dur:.2f} s simulated):")
+    print(f"  the control loop alone {loop_s * 1e3:.2f} ms ({dur / loop_s:,.0f}x real time): a run costs "
+          f"{run_s / loop_s:,.0f}x it; simulate() {sim_s * 1e3:.1f} ms = {sim_s / loop_s:.1f}x it")
+    print(f"  recipe.resolved.yaml: {y_c * 1e3:.2f} ms through libyaml, {y_py * 1e3:.2f} ms through PyYAML's "
+          f"Python emitter ({y_py / y_c:.1f}x; {y_c / run_s * 100:.1f} % of a run, was {y_py / run_s * 100:.1f} %)")
 
 
 if __name__ == "__main__":

@@ -196,10 +196,12 @@ def _longer(recipe, factor: float) -> list[str]:
     return [f"motion.feed_mm_s={float(recipe.motion.feed_mm_s) / factor:g}"]
 
 
-def _cli_run_s(recipe: str, sets: list[str], out_dir: str | None) -> tuple[float, float]:
+def _cli_run_s(recipe: str, sets: list[str], out_dir: str | None) -> tuple[float, float, float]:
     """Wall time [s] of ``finplan run RECIPE --set ... [-o OUT_DIR]`` from the command line (with ``-o``: the
-    run folder written, trace.csv included), and the simulated duration [s] it reports."""
+    run folder written, trace.csv included), its CPU time (user + system, from the child's rusage) [s], and
+    the simulated duration [s] it reports."""
     import json
+    import resource
     import subprocess
 
     cmd = [sys.executable, "-m", "finplan", "run", recipe, "--format", "json"]
@@ -207,39 +209,46 @@ def _cli_run_s(recipe: str, sets: list[str], out_dir: str | None) -> tuple[float
         cmd += ["--set", kv]
     if out_dir is not None:
         cmd += ["-o", out_dir]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     data = json.loads(out.stdout)
     summary = data.get("summary", data)
-    return wall, float(summary["duration_s"])
+    return wall, cpu, float(summary["duration_s"])
 
 
-def _in_process_s(recipe: str, sets: list[str], repeat: int) -> tuple[float, float]:
-    """Best wall time [s] of what ``finplan run`` does per simulated second, in this process: simulate()
-    and the trace.csv text (planning and start-up left out), and the simulated duration [s]."""
+def _in_process_s(recipe: str, sets: list[str], repeat: int) -> tuple[float, float, float]:
+    """Best wall and CPU time [s] of what ``finplan run`` does per simulated second, in this process:
+    simulate() and the trace.csv text (planning and start-up left out), and the simulated duration [s]."""
     from finplan.backends.sim import trace_csv
     from finplan.planning import plan
     from finplan.recipe import load_recipe
 
     r = load_recipe(recipe, sets)
     p = plan(r)
-    best = float("inf")
+    best = cpu = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = simulate(p.trajectory, r.process, r.tool, r.seed, bounds_mm=p.surface.bounds_mm)
         trace_csv(res.trace)
-        best = min(best, time.perf_counter() - t0)
-    return best, float(res.summary["duration_s"])
+        best, cpu = min(best, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return best, cpu, float(res.summary["duration_s"])
+
+
+def _ratio(d_s: float, dt_s: float) -> str:
+    return f"{d_s / dt_s:,.0f}x" if dt_s > 0 else "(noise)"
 
 
 def end_to_end(quick: bool) -> None:
     """4. ``finplan run -o DIR`` from the command line on each shipped sim recipe: the marginal wall time per
-    simulated second (the recipe as shipped and made 8 times as long: a lower feed, or a longer
-    process.duration_s where the recipe fixes it; best of a few runs each), as a multiple of real time and
-    against the control loop alone on the same process (its inputs given as arrays), measured here; and
-    the same marginal in this process (simulate() and the trace text), which the command line's start-up
-    noise (a second or more of a loaded machine's jitter on each run) does not blur."""
+    simulated second (the recipe as shipped and made 8-16 times as long, at least 60 s: a lower feed, or a
+    longer process.duration_s where the recipe fixes it; best of a few runs each), as a multiple of real time and
+    against the control loop alone on the same process (its inputs given as arrays), measured here.  Beside
+    it the same marginal in CPU time (the child's rusage: what a loaded machine's scheduling does not
+    inflate), and in this process (simulate() and the trace text, without start-up and planning)."""
     import glob
     import tempfile
 
@@ -247,29 +256,35 @@ def end_to_end(quick: bool) -> None:
 
     root = os.path.join(os.path.dirname(__file__), "..")
     reps = 3 if quick else 5
-    factor = 8.0
+    long_s = 60.0
     tmp = tempfile.mkdtemp(prefix="finplan-bench-sim-")
-    print(f"\n4. finplan run -o DIR, marginal wall time per simulated second (the recipe and {factor:g}x as long)")
+    print("\n4. finplan run -o DIR, marginal time per simulated second (the recipe, and made 8x as long, at least "
+          f"{long_s:g} s: a start-up of a second or more jitters by 0.1 s on a loaded machine)")
     print(f"   load average {os.getloadavg()[0]:.2f} (2-core machine shared with other jobs)")
-    print("   recipe                        sim_s (short/long)  wall_s (short/long)  CLI marginal  in-process"
-          "  loop alone  CLI / loop")
+    print("   recipe                       sim_s (short/long)  wall_s (short/long)  CLI wall   CLI cpu  "
+          "in-process wall/cpu  loop alone  CLI cpu / loop")
     for rec in sorted(glob.glob(os.path.join(root, "recipes", "sim-*.yaml"))):
         r = load_recipe(rec)
-        longer = _longer(r, factor)
+        d0 = r.process.duration_s or _in_process_s(rec, [], 1)[2]
+        longer = _longer(r, min(16.0, max(8.0, round(long_s / d0))))
         out = os.path.join(tmp, os.path.basename(rec))
         _cli_run_s(rec, [], out)  # warm the on-disk caches
-        w1, d1 = min(_cli_run_s(rec, [], out) for _ in range(reps))
-        w2, d2 = min(_cli_run_s(rec, longer, out) for _ in range(reps))
-        marg = (d2 - d1) / max(w2 - w1, 1e-6)
+        short = [_cli_run_s(rec, [], out) for _ in range(reps)]
+        long_ = [_cli_run_s(rec, longer, out) for _ in range(reps)]
+        w1, c1, d1 = min(x[0] for x in short), min(x[1] for x in short), short[0][2]
+        w2, c2, d2 = min(x[0] for x in long_), min(x[1] for x in long_), long_[0][2]
         _in_process_s(rec, [], 1)
-        i1, _ = _in_process_s(rec, [], reps)
-        i2, _ = _in_process_s(rec, longer, reps)
-        imarg = (d2 - d1) / max(i2 - i1, 1e-6)
-        loop = d2 / time_loop(load_recipe(rec, longer).process, d2, repeat=reps)
-        print(f"   {os.path.basename(rec):28s} {d1:7.2f} / {d2:7.2f}   {w1:6.2f} / {w2:6.2f}       "
-              f"{marg:9,.0f}x  {imarg:9,.0f}x  {loop:9,.0f}x    {marg / loop:6.2f}")
-    print("   (goal: CLI marginal >= 1,000x real time; 'CLI / loop': the command's marginal speed as a fraction "
-          "of the loop alone's)")
+        i1, ic1, _ = _in_process_s(rec, [], reps)
+        i2, ic2, _ = _in_process_s(rec, longer, reps)
+        ref_s = min(d2, 30.0)  # the loop alone over 30 s of a straight 15 mm/s pass (a longer one leaves the
+        loop_s = time_loop(load_recipe(rec, longer).process, ref_s, repeat=reps) * d2 / ref_s  # tilt's range)
+        dd = d2 - d1
+        cpu_vs_loop = f"{(c2 - c1) / loop_s * d2 / dd:.2f}" if c2 > c1 else "(noise)"
+        print(f"   {os.path.basename(rec):28s} {d1:6.2f} / {d2:7.2f}   {w1:6.2f} / {w2:6.2f}     "
+              f"{_ratio(dd, w2 - w1):>9s} {_ratio(dd, c2 - c1):>9s}   {_ratio(dd, i2 - i1):>9s} / "
+              f"{_ratio(dd, ic2 - ic1):>9s}  {d2 / loop_s:9,.0f}x   {cpu_vs_loop:>6s}")
+    print("   (goal: CLI marginal >= 1,000x real time; 'CLI cpu / loop': the command's marginal CPU time per "
+          "simulated second in multiples of the loop alone's)")
 
 
 if __name__ == "__main__":

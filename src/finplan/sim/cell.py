@@ -158,7 +158,7 @@ class LoopInputs:
 
 
 def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | None = None) -> LoopInputs:
-    """The constants from which the loop makes :func:`cell_inputs`' arrays step by step.
+    """The constants from which the loop makes :func:`cell_inputs`' arrays, a block of steps at a time.
 
     The same random draws in the same order as :func:`cell_inputs` (wave phases, tracking sinusoids,
     vibration phase, then the sensor noise: the only per-step array left).

@@ -921,7 +921,7 @@ _PURE = {
 
 
 #: the input makers, compiled without fastmath and inlined into gen_chunk (the numpy reference's operations,
-#: except the anchored and rotated sines); gen_rate and gen_dir are inlined into the force loop
+#: except the anchored and rotated sines)
 _GEN = {"gen_seek": gen_seek, "gen_interp": gen_interp, "gen_slope": gen_slope, "gen_init": gen_init,
         "sincos_small": sincos_small, "anchored_sin": anchored_sin, "gen_track": gen_track,
         "gen_track_run": gen_track_run, "gen_rate": gen_rate, "gen_dir": gen_dir, "gen_vib": gen_vib,

@@ -78,7 +78,7 @@ def _format_rows(data, bits, precision, delim, newline, pairs, out, tie_idx, tie
         p10[q] = p10[q - 1] * 10.0
     lo = p10[precision - 1]
     hi = p10[precision]
-    digs = np.empty(24, dtype=np.uint8)
+    digs = np.zeros(24, dtype=np.uint8)
     n, ncol = data.shape
     pos = 0
     nt = 0
@@ -141,27 +141,27 @@ def _format_rows(data, bits, precision, delim, newline, pairs, out, tie_idx, tie
                         nd = precision
                         while nd > 1 and digs[nd - 1] == 48:
                             nd -= 1
-                        if -4 <= e < precision:  # fixed notation
+                        if -4 <= e < precision:  # fixed notation; whole blocks of 9 digits stored
+                            # unconditionally (the buffer has room), the position moved by what is kept
                             if e < 0:
                                 out[pos] = 48
                                 out[pos + 1] = 46
-                                pos += 2
-                                for _ in range(-e - 1):
-                                    out[pos] = 48
-                                    pos += 1
-                                for q in range(nd):
+                                out[pos + 2] = 48
+                                out[pos + 3] = 48
+                                out[pos + 4] = 48
+                                pos += 1 - e
+                                for q in range(9):
                                     out[pos + q] = digs[q]
                                 pos += nd
                             else:
-                                for q in range(e + 1):
+                                for q in range(9):
                                     out[pos + q] = digs[q]
                                 pos += e + 1
+                                out[pos] = 46
+                                for q in range(9):
+                                    out[pos + 1 + q] = digs[e + 1 + q]
                                 if nd > e + 1:
-                                    out[pos] = 46
-                                    pos += 1
-                                    for q in range(e + 1, nd):
-                                        out[pos] = digs[q]
-                                        pos += 1
+                                    pos += nd - e
                         else:  # exponent notation: d.ddd e+XX
                             out[pos] = digs[0]
                             pos += 1
@@ -217,7 +217,8 @@ def format_rows(data: np.ndarray, precision: int = 9, delimiter: str = ",", newl
     simple = len(delimiter) == 1 and len(newline) == 1 and delimiter.isascii() and newline.isascii()
     if n == 0 or m == 0 or not (HAVE_NUMBA and simple and 1 <= precision <= 9):
         return _reference_rows(a, precision, delimiter, newline)
-    out = np.empty(a.size * (MAX_BYTES + 1), dtype=np.uint8)   # pages are touched only as far as written
+    out = np.empty(a.size * (MAX_BYTES + 1) + 32, dtype=np.uint8)  # touched only as far as written; the
+    # last 32 bytes take the whole-block stores past the last value
     tie_idx = np.empty(a.size, dtype=np.int64)
     tie_pos = np.empty(a.size, dtype=np.int64)
     used, nt = _format_rows(a, a.view(np.uint64), precision, ord(delimiter), ord(newline), _PAIRS, out, tie_idx, tie_pos)
