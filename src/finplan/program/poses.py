@@ -212,6 +212,12 @@ def _pyarrow():
     return pa, pq
 
 
+def _arrow_column(pa, values, dtype, arrow_type):
+    """A pyarrow array over a contiguous copy (or view) of ``values``, without a validity bitmap."""
+    a = np.ascontiguousarray(values, dtype=dtype)
+    return pa.Array.from_buffers(arrow_type, len(a), [None, pa.py_buffer(a)])
+
+
 def parquet_table(tr: "Trajectory"):
     """The trajectory as a ``pyarrow.Table``: :data:`COLUMNS` and :data:`EXTRA`, full float64 precision.
 
@@ -222,8 +228,9 @@ def parquet_table(tr: "Trajectory"):
     p, q, nrm = tr.points_mm, tr.quats_wxyz, tr.normals
     arrays = [tr.t_s, p[:, 0], p[:, 1], p[:, 2], q[:, 0], q[:, 1], q[:, 2], q[:, 3], tr.feed_mm_s,
               nrm[:, 0], nrm[:, 1], nrm[:, 2], tr.s_mm, tr.accel_mm_s2]
-    cols = [pa.array(np.ascontiguousarray(a, dtype=np.float64)) for a in arrays]
-    cols.append(pa.array(np.ascontiguousarray(tr.segment, dtype=np.int64)))
+    # arrays over the numpy buffers themselves (no nulls): pa.array() would import pandas, 0.25 s of the command
+    cols = [_arrow_column(pa, a, np.float64, pa.float64()) for a in arrays]
+    cols.append(_arrow_column(pa, tr.segment, np.int64, pa.int64()))
     doc = {"format": "finplan-trajectory", "version": 1, "meta": json_safe(tr.meta)}
     return pa.Table.from_arrays(cols, names=list(COLUMNS + EXTRA),
                                 metadata={PARQUET_META_KEY: json_text(doc).encode("utf-8")})
