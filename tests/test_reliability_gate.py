@@ -221,6 +221,13 @@ def test_the_campaign_size_bound_has_an_override(tmp_path):
     check_size(r, design, None)
 
 
+def test_max_runs_sets_the_bound(cli, tmp_path, no_campaign_runs):
+    code, _, stderr = cli("taguchi", "run", L18, "--max-runs", "10", "-o", tmp_path / "c")
+    one_error(code, stderr, "18 runs (18 rows x 1 noise condition x 1 replicate), more than a campaign's 10",
+              "--max-runs 18")
+    assert not (tmp_path / "c").exists()
+
+
 def test_a_campaign_of_oversized_runs_is_refused_before_any_run(cli, tmp_path, no_campaign_runs):
     out = tmp_path / "c"
     code, _, stderr = cli("taguchi", "run", L18, "--set", "experiment.replicates=100", "--set",
