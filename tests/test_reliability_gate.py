@@ -332,3 +332,22 @@ def test_lift_points_are_the_robot_programs_approach_and_retract():
     tr = plan(load_recipe(RECIPES / "die-hilbert4.yaml")).trajectory
     app, ret = approach_retract_T(tool_poses_T(tr), 12.5)
     np.testing.assert_allclose(lift_points_mm(tr, 12.5), [app[:3, 3], ret[:3, 3]], atol=1e-9)
+
+
+def test_program_backends_declare_their_summary_keys(tmp_path):
+    """A campaign on the gcode backend with a misspelt response would stream every program to the machine
+    and then fail each run: its summary keys are declared, and the response is refused before any run."""
+    from finplan.backends.base import RunOptions
+    from finplan.backends.gcode import GcodeBackend
+    from finplan.backends.ur import URBackend
+    from finplan.campaign.runner import _plan_runs, check_response
+    from finplan.planning import plan
+
+    r = load_recipe(SADDLE)
+    res = GcodeBackend().run(plan(r), RunOptions(out_dir=tmp_path / "g"))
+    assert set(res.summary) <= set(GcodeBackend.summary_keys)
+    assert {"force_mean_n", "ra_um", "program_lines", "contact_samples"} <= set(URBackend.summary_keys)
+    camp = load_recipe(L18, ["experiment.response=ra_mu"])
+    with pytest.raises(DesignError, match=r"'ra_mu' is not in the summary of backend 'gcode' \(did you mean 'ra_um'"):
+        check_response(camp, _plan_runs(camp), GcodeBackend(), "gcode")
+    check_response(load_recipe(L18), _plan_runs(load_recipe(L18)), GcodeBackend(), "gcode")

@@ -60,6 +60,8 @@ class GcodeBackend:
     name = "gcode"
     version = __version__
     capabilities = Capabilities(write_program=True, stream=True)
+    #: the keys of every summary it returns (a campaign's response is checked against them before any run)
+    summary_keys = _SUMMARY_KEYS + ("program_lines", "streamed_lines")
 
     def capabilities_for(self, options: RunOptions) -> Capabilities:
         return Capabilities(write_program=True, stream=True, moves_hardware=bool(options.port))

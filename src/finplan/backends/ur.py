@@ -615,6 +615,8 @@ class URBackend:
     name = "ur"
     version = __version__
     capabilities = Capabilities(write_program=True, stream=True)
+    #: the keys a summary may hold (a campaign's response is checked against them before any run)
+    summary_keys = _SUMMARY_KEYS + ("program_lines", "states_received", "messages_received", "contact_samples")
 
     def capabilities_for(self, options: RunOptions) -> Capabilities:
         return Capabilities(write_program=True, stream=True, moves_hardware=bool(options.port))
