@@ -213,3 +213,27 @@ def test_libyaml_and_python_emitters_agree_wherever_the_strings_are_plain():
         assert (yaml.dump(d, Dumper=yaml.CSafeDumper, sort_keys=False, allow_unicode=True)
                 == yaml.safe_dump(d, sort_keys=False, allow_unicode=True))
     assert not _plain_strings({"name": "tab\there"}) and not _plain_strings(["\U0001F600"])
+
+
+@pytest.mark.parametrize("footprint", ["gaussian", "flat"])
+def test_roughness_pass_skipping_cells_below_the_rows_floor_changes_no_height(footprint, monkeypatch):
+    """The pass kernel skips the cells at or below their row's lowest contact level: the patch after the
+    L18's base run is bit for bit the one every cell's test gives (floor_rel = inf disables the skip)."""
+    import math
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.sim import roughness as R
+    from finplan.sim.engine import simulate
+    from finplan.tolerances import TOL
+
+    path = [p for p in _recipes() if p.endswith("grinding-l18.yaml")][0]
+    r = load_recipe(path, [f"tool.footprint={footprint}"])
+    p = plan(r)
+    runs = []
+    for rel in (math.inf, TOL.level_floor_rel):
+        monkeypatch.setattr(R, "TOL", dataclasses.replace(TOL, level_floor_rel=rel))
+        runs.append(simulate(p.trajectory, r.process, r.tool, r.seed, bounds_mm=p.surface.bounds_mm))
+    assert runs[0].patch.passes > 100
+    assert np.array_equal(runs[0].patch.after_um, runs[1].patch.after_um)
+    assert runs[0].summary["ra_um"] == runs[1].summary["ra_um"]

@@ -244,12 +244,16 @@ def _pass_kernel_ref(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0
 
 
 def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy0, res_mm,
-                 hc_tab, p_tab, mean_h, lut, inv_dp, gx, gy, slope):
+                 hc_tab, p_tab, mean_h, lut, inv_dp, gx, gy, slope, floor_rel):
     """Replay samples on the patch: truncate asperities above the local contact level (Preston).
 
     The same arithmetic as :func:`_pass_kernel_ref` over the cells of each sample's footprint box only,
     the Gaussian split into its row and column factors (``gx`` (nx,), ``gy`` (ny,) scratch) and the
-    contact level's bracket from the lookup table (:func:`level_lut`).
+    contact level's bracket from the lookup table (:func:`level_lut`).  The contact level falls as the
+    pressure rises, so no cell of a row has a level below the one at the row's peak pressure (its row
+    factor times the largest column factor): a cell at or below that floor (lowered by ``floor_rel`` of
+    1 + its magnitude, far more than the rounding) is not over its level and is skipped before its level
+    is computed; the others take the same arithmetic as before (the same heights).
     """
     ny, nx = h.shape
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
@@ -272,15 +276,37 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
             continue
         fg = fs[s] * g_norm
         if code == 0:
+            gmx = 0.0
             for j in range(j0, j1 + 1):
                 dx = cx0 + j * res_mm - xs[s]
                 gx[j] = math.exp(-dx * dx * inv2s2)
+                if gx[j] > gmx:
+                    gmx = gx[j]
             for i in range(i0, i1 + 1):
                 dy = cy0 + i * res_mm - ys[s]
                 gy[i] = fg * math.exp(-dy * dy * inv2s2)
+        else:
+            gmx = 0.0
         for i in range(i0, i1 + 1):
             dy = cy0 + i * res_mm - ys[s]
+            # the lowest contact level of this row's cells: the level at the row's peak pressure
+            p_peak = gy[i] * gmx if code == 0 else fs[s] * f_norm
+            if p_peak >= p_top:
+                floor = mean_h - p_peak * 1000.0 / k_pad
+            else:
+                b = int(p_peak * inv_dp) - 1
+                if b < 0:
+                    b = 0
+                elif b > b_last:
+                    b = b_last
+                hi = lut[b]
+                while p_tab[hi] < p_peak:
+                    hi += 1
+                floor = hc_tab[hi - 1] + (p_peak - p_tab[hi - 1]) * slope[hi - 1]
+            floor -= floor_rel * (1.0 + abs(floor))
             for j in range(j0, j1 + 1):
+                if h[i, j] <= floor:
+                    continue
                 dx = cx0 + j * res_mm - xs[s]
                 r2 = dx * dx + dy * dy
                 if r2 > r2max:
@@ -463,7 +489,7 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
         if reference:
             _pass_kernel_ref(*args, slope)
         else:
-            _pass_kernel(*args, *level_lut(p_tab), fx_scratch, fy_scratch, slope)
+            _pass_kernel(*args, *level_lut(p_tab), fx_scratch, fy_scratch, slope, TOL.level_floor_rel)
         # abrasive scratches of this pass: scratch_per_mm per mm of width per traversal of the scratching zone,
         # each cut by a grit at a sample of the pass drawn at random, along that sample's travel direction
         ell = float(travel[sel].sum())
