@@ -81,6 +81,9 @@ def main() -> None:
         print(f"  --jobs {jobs}: {wall:6.2f} s, {rates[jobs]:5.2f} runs/s "
               f"(one run: mean {statistics.mean(walls):.3f} s, max {max(walls):.3f} s)")
     print(f"  speed-up of --jobs 2 over --jobs 1: {rates[2] / rates[1]:.2f}x")
+    one, two = machine_scaling()
+    print(f"  the machine's own: a compiled loop in two processes at once runs at {one / two * 2:.2f}x the "
+          f"throughput of one ({one:.2f} s alone, {two:.2f} s each side by side; 2.00x = two free cores)")
     run_s = run_means[1]
     references(recipe, run_s)
 
@@ -112,6 +115,37 @@ def main() -> None:
     print(f"\n  store (SQLite WAL, synchronous=FULL): {store * 1e3:.2f} ms/run = {store / run_s * 100:.1f} % of a run")
     print(f"  local pool --jobs 1 over inline: {(results['local pool --jobs 1'] - store) * 1e3:.2f} ms/run "
           f"(worker start-up and pickling included)")
+
+
+_SPIN = """
+import time
+import numba
+@numba.njit(cache=False)
+def f(n):
+    s = 0.0
+    x = 1.0
+    for i in range(n):
+        x = x * 1.0000001 + 0.5
+        s += x * 0.5
+    return s
+f(10)
+t0 = time.perf_counter()
+f(200_000_000)
+print(time.perf_counter() - t0)
+"""
+
+
+def machine_scaling() -> tuple[float, float]:
+    """Wall time [s] of a compiled loop in one process, and (the mean) in each of two run side by side:
+    what the machine's two cores give compiled work right now, the reference for the --jobs speed-up."""
+    import subprocess
+
+    def run(k: int) -> float:
+        procs = [subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.PIPE, text=True)
+                 for _ in range(k)]
+        return statistics.mean(float(p.communicate()[0]) for p in procs)
+
+    return min(run(1) for _ in range(2)), min(run(2) for _ in range(2))
 
 
 def references(recipe, run_s: float) -> None:

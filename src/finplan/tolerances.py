@@ -54,9 +54,9 @@ class Tolerances:
         surface's bounds, and a pass piece shorter than it is a sliver and dropped [-].
     measure_rel : relative accuracy of a measured gap or side on the surface (polyline lengths of
         exact surface points): a pass gap within it of the stepover meets the stepover [-].
-    level_floor_rel : the roughness pass lowers a sample's lowest contact level by this fraction (of
-        1 + its magnitude [um]) before skipping the cells at or below it, so that rounding never skips a
-        cell the exact test would cut [-].
+    level_floor_rel : the roughness pass lowers a row's lowest contact level (at the row's peak
+        pressure) by this fraction (of 1 + its magnitude [um]) before skipping the cells at or below it,
+        so that rounding never skips a cell the exact test would cut [-].
     round_slack : a computed count (pieces, passes, decimal digits, tenths of mm/min) within this
         of an integer is that integer before ceil / floor: ``ceil(x - round_slack)`` [-].
     turn_cos : a chord cosine within this of cos(limit) is decided by the arc cosine itself
