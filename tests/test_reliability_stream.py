@@ -54,8 +54,13 @@ def _gcode_recipe():
                              "machine": {"max_feed_mm_s": 50}})
 
 
-def _no_run_thread_alive() -> bool:
-    return not any(t.name.startswith("finplan-run-") and t.is_alive() for t in threading.enumerate())
+def _run_threads() -> set[threading.Thread]:
+    return {t for t in threading.enumerate() if t.name.startswith("finplan-run-") and t.is_alive()}
+
+
+def _no_run_thread_alive(before: set[threading.Thread]) -> bool:
+    """No run thread started by this test is alive (an earlier test's abandoned sim thread may still be)."""
+    return not (_run_threads() - before)
 
 
 def _after_hold(log: str) -> list[str]:
@@ -80,12 +85,13 @@ def test_gcode_timeout_stops_the_stream_with_feed_hold_and_reset_before_returnin
     from finplan.campaign.single import run_recipe
 
     out = tmp_path / "run"
+    before = _run_threads()
     with GrblEmulator(line_time_s=0.02) as emu:
         with pytest.raises(BackendError) as err:
             run_recipe(_gcode_recipe(), "gcode", out, execute=True, port=emu.url, timeout_s=1.5, extra=FAST,
                        planner=_line_plan)
         # when run_recipe returns, the streaming thread has ended: nothing more can be sent
-        assert _no_run_thread_alive()
+        assert _no_run_thread_alive(before)
         log = (out / "stream.log").read_text()
         _assert_hold_then_reset(emu, log)
         total = len([ln for ln in (out / "program.ngc").read_text().splitlines() if ln.startswith("G1")])
@@ -209,11 +215,12 @@ def test_ur_timeout_stops_the_program_before_returning(tmp_path, monkeypatch):
 
     r = _ur_setup(monkeypatch)
     out = tmp_path / "run"
+    before = _run_threads()
     with URFakeController(step_s=0.05) as fake:
         with pytest.raises(BackendError) as err:
             run_recipe(r, "ur", out, execute=True, port=fake.host, timeout_s=1.5, extra={"state": "primary"})
         assert fake.dashboard == ["stop"]  # sent and answered before run_recipe returned
-        assert _no_run_thread_alive()
+        assert _no_run_thread_alive(before)
         assert fake.wait_for(lambda: not fake.mode["running"])
         assert 0 < fake.moves_done < 242
     assert str(err.value).startswith("backend 'ur' timed out after 1.5 s; run stopped on request (timed out "
