@@ -48,6 +48,9 @@ def generate(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe Y
     elif output_format is not None:
         raise InputError("--output-format: needs --output FILE (or -o - for stdout)")
     plot_kind = check_plot_path(plot, PATH_FORMATS)  # before any work
+    from ..trajectory.heap import keep_freed_memory
+
+    keep_freed_memory()  # a one-shot command: freed arrays stay in the heap for the next ones (no page faults)
     r = load_recipe(recipe, with_lenient(sets, lenient))
     from ..fileio import input_files
 

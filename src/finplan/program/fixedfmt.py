@@ -28,17 +28,25 @@ __all__ = ["fixed_block", "fixed_column", "int_block", "const_block", "join_rows
 
 #: the largest |x| 10**d formatted from its scaled integer (an exact float integer range, margin kept)
 _EXACT_LIMIT = 2.0 ** 52
-def _table(texts: list[str]) -> np.ndarray:
-    """(10000,) uint32 whose bytes are the 4 ASCII characters of ``texts[k]`` (NUL-padded on the left)."""
-    raw = "".join(t.rjust(4, "\0") for t in texts).encode("ascii")
-    return np.frombuffer(raw, np.uint8).view(np.uint32).copy()
+def _table(blank_zero: bool, zero_fill: bool) -> np.ndarray:
+    """(10000,) uint32 whose 4 bytes are the ASCII digits of k: zero-filled, or NUL-padded on the left.
+
+    Built by arithmetic on all 10,000 groups at once (10,000 string formats cost about 5 ms of
+    each command's start-up per table); ``blank_zero``: 0 is four NULs, else three and ``0``.
+    """
+    k = np.arange(10000)
+    place = np.array([1000, 100, 10, 1])
+    out = ((k[:, None] // place) % 10 + ord("0")).astype(np.uint8)
+    if not zero_fill:  # the positions before the first significant digit are NUL
+        out[place[None, :] > np.maximum(k, 0 if blank_zero else 1)[:, None]] = 0
+    return np.ascontiguousarray(out).view(np.uint32).ravel()
 
 
 #: 4-digit groups as uint32 of 4 bytes: zero-filled (``0042``), without leading zeros (``\0\042``, 0 blank),
 #: and the same with 0 written (the last group of an integer part)
-_ZF = _table([f"{k:04d}" for k in range(10000)])
-_NL = _table([str(k) if k else "" for k in range(10000)])
-_NL0 = _table([str(k) for k in range(10000)])
+_ZF = _table(False, True)
+_NL = _table(True, False)
+_NL0 = _table(False, False)
 _MINUS, _DOT = ord("-"), ord(".")
 
 
