@@ -209,14 +209,17 @@ def summary_json(summary: dict[str, float]) -> str:
 
 def trace_csv(trace: dict[str, Any]) -> str:
     """``trace.csv`` text (``t_s`` first, every value as ``%.9g``: the bytes ``numpy.savetxt`` wrote,
-    formatted in one compiled pass by :func:`finplan.sim.tracefmt.format_rows`)."""
-    import numpy as np
+    formatted in one compiled pass by :func:`finplan.sim.tracefmt.format_columns`)."""
+    return str(trace_csv_bytes(trace), "ascii")
 
-    from ..sim.tracefmt import format_rows
+
+def trace_csv_bytes(trace: dict[str, Any]) -> "bytes | memoryview":
+    """:func:`trace_csv` as ASCII bytes (a bytes-like object), formatted straight from the trace's columns
+    (no table of them, no text copy): what :func:`write_run_files` writes."""
+    from ..sim.tracefmt import format_columns
 
     cols = list(trace)
-    data = np.column_stack([np.asarray(trace[c], float) for c in cols]) if cols else np.zeros((0, 0))
-    return ",".join(cols) + "\n" + format_rows(data, TRACE_PRECISION)
+    return format_columns([trace[c] for c in cols], TRACE_PRECISION, header=",".join(cols) + "\n")
 
 
 def write_run_files(result: RunResult, out_dir: str | Path) -> dict[str, Path]:
@@ -225,13 +228,14 @@ def write_run_files(result: RunResult, out_dir: str | Path) -> dict[str, Path]:
     Everything is rendered in memory first; files are then renamed into place,
     so a failure leaves no half-written file behind.
     """
-    from ..fileio import write_text_atomic
+    from ..fileio import write_bytes_atomic
 
     out = Path(out_dir)
-    texts = {"summary.json": summary_json(result.summary), "trace.csv": trace_csv(result.trace)}
+    texts = {"summary.json": summary_json(result.summary).encode("utf-8"),
+             "trace.csv": trace_csv_bytes(result.trace)}
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
-    for name, text in texts.items():
-        write_text_atomic(out / name, text)
+    for name, data in texts.items():
+        write_bytes_atomic(out / name, data)  # type: ignore[arg-type]  # bytes or a memoryview of them
         files[name] = out / name
     return files

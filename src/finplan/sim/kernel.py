@@ -681,17 +681,40 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
                 else:
                     # the second half holds the window sorted: take out the value leaving it, put in y
                     # (the same sorted window as sorting it afresh, in O(window) a step)
-                    m_n = cnt - 1  # values in the sorted half besides y
+                    # (branch-free binary searches; only the values between the leaving one and y's place
+                    # move).  y's place among the sorted values before this step (cnt of them with the
+                    # leaving one, else cnt - 1): after every value <= y
+                    ns_ = cnt if full else cnt - 1
+                    ub = 0
+                    if ns_ > 0:
+                        while ns_ > 1:
+                            h_ = ns_ >> 1
+                            ub = ub + h_ if med_buf[nm + ub + h_] <= y else ub
+                            ns_ -= h_
+                        if med_buf[nm + ub] <= y:
+                            ub += 1
                     if full:
+                        # the first value equal to the leaving one (the first not below it)
+                        ns_ = cnt
                         pos = 0
-                        while med_buf[nm + pos] != old:
+                        while ns_ > 1:
+                            h_ = ns_ >> 1
+                            pos = pos + h_ if med_buf[nm + pos + h_] < old else pos
+                            ns_ -= h_
+                        if med_buf[nm + pos] < old:
                             pos += 1
-                        for q in range(pos, cnt - 1):
-                            med_buf[nm + q] = med_buf[nm + q + 1]
-                    r = m_n
-                    while r > 0 and med_buf[nm + r - 1] > y:
-                        med_buf[nm + r] = med_buf[nm + r - 1]
-                        r -= 1
+                        if pos < ub:    # old <= y: the values after it move down, y goes before ub
+                            r = ub - 1
+                            for q in range(pos, r):
+                                med_buf[nm + q] = med_buf[nm + q + 1]
+                        else:           # y < old: the values from y's place up to it move up
+                            r = ub
+                            for q in range(pos, r, -1):
+                                med_buf[nm + q] = med_buf[nm + q - 1]
+                    else:
+                        r = ub
+                        for q in range(cnt - 1, r, -1):
+                            med_buf[nm + q] = med_buf[nm + q - 1]
                     med_buf[nm + r] = y
                 if cnt % 2 == 1:
                     y = med_buf[nm + cnt // 2]

@@ -21,7 +21,7 @@ import numpy as np
 from ..csvfmt import TIE_BAND
 from ..csvfmt import format_g_rows as _reference_rows
 
-__all__ = ["format_rows", "HAVE_NUMBA", "MAX_BYTES"]
+__all__ = ["format_rows", "format_columns", "HAVE_NUMBA", "MAX_BYTES"]
 
 #: the most bytes one value takes: sign, up to 9 digits, '.', leading zeros of 1e-4, 'e-308' fit in 24
 MAX_BYTES = 24
@@ -41,6 +41,26 @@ _PAIRS = _pairs()
 
 def _digits(m, nd, pairs, digs):
     """The ``nd`` decimal digits of ``m`` (0 <= m < 10^nd, leading zeros kept) into digs[0:nd]."""
+    if nd == 9:  # the trace's precision: a fixed split, unsigned divisions by constants, no loop
+        u = np.uint64(m)
+        hi = u // np.uint64(10000)          # the first five digits
+        lo = u - hi * np.uint64(10000)
+        h1 = hi // np.uint64(10000)         # the first digit
+        h2 = hi - h1 * np.uint64(10000)
+        a = h2 // np.uint64(100)
+        b = h2 - a * np.uint64(100)
+        c = lo // np.uint64(100)
+        d = lo - c * np.uint64(100)
+        digs[0] = np.uint8(48) + np.uint8(h1)
+        digs[1] = pairs[a, 0]
+        digs[2] = pairs[a, 1]
+        digs[3] = pairs[b, 0]
+        digs[4] = pairs[b, 1]
+        digs[5] = pairs[c, 0]
+        digs[6] = pairs[c, 1]
+        digs[7] = pairs[d, 0]
+        digs[8] = pairs[d, 1]
+        return
     pos = nd
     if nd > 4:  # the last four digits apart: two short chains of divisions instead of one long one
         hi = m // 10000
@@ -106,7 +126,7 @@ def _format_rows(data, bits, precision, delim, newline, pairs, out, tie_idx, tie
                     pos += 1
                 else:
                     # decimal exponent from the binary one (within one; corrected below)
-                    e = int(math.floor((int((bits[i, jc] >> 52) & 2047) - 1023) * 0.30102999566398120))
+                    e = int(math.floor((np.int64((bits[i, jc] >> np.uint64(52)) & np.uint64(2047)) - 1023) * 0.30102999566398120))
                     m = 0
                     ok = False
                     for _ in range(5):
@@ -236,3 +256,66 @@ def format_rows(data: np.ndarray, precision: int = 9, delimiter: str = ",", newl
         start = p
     parts.append(body[start:])
     return b"".join(parts).decode("ascii")
+
+
+#: rows formatted per call of the compiled pass by :func:`format_columns` (a reused (rows, m) block of the
+#: columns: no table of the whole trace is made)
+BLOCK_ROWS = 4096
+
+
+def format_columns(columns: "list[np.ndarray]", precision: int = 9, header: str = "", delimiter: str = ",",
+                   newline: str = "\n") -> "bytes | memoryview":
+    """``header`` then one line per row of the columns, each value as ``%.<precision>g``: the bytes of
+    :func:`format_rows` on ``numpy.column_stack(columns)``, without that table (the columns are copied a
+    block of :data:`BLOCK_ROWS` rows at a time into one reused block).
+
+    Parameters
+    ----------
+    columns : m arrays of shape (n,), float (strided views are fine).
+    precision, delimiter, newline : as :func:`format_rows`.
+    header : ASCII text put first (e.g. the CSV header line with its newline).
+
+    Returns
+    -------
+    bytes-like (``bytes`` or a ``memoryview`` of ASCII bytes): ``str(result, "ascii")`` is the text.
+    """
+    cols = [np.asarray(c, dtype=np.float64) for c in columns]
+    hb = header.encode("ascii")
+    m = len(cols)
+    n = cols[0].shape[0] if m else 0
+    if any(c.ndim != 1 or c.shape[0] != n for c in cols):
+        raise ValueError("format_columns: needs 1-D columns of one length")
+    simple = len(delimiter) == 1 and len(newline) == 1 and delimiter.isascii() and newline.isascii()
+    if n == 0 or m == 0 or not (HAVE_NUMBA and simple and 1 <= precision <= 9):
+        table = np.column_stack(cols) if m else np.zeros((0, 0))
+        return hb + format_rows(table, precision, delimiter, newline).encode("ascii")
+    blk = min(n, BLOCK_ROWS)
+    out = np.empty(len(hb) + n * m * (MAX_BYTES + 1) + 32, dtype=np.uint8)  # touched as far as written
+    out[:len(hb)] = np.frombuffer(hb, dtype=np.uint8)
+    block = np.empty((blk, m))
+    tie_idx = np.empty(blk * m, dtype=np.int64)
+    tie_pos = np.empty(blk * m, dtype=np.int64)
+    pos = len(hb)
+    ties: list[tuple[int, float]] = []
+    for r0 in range(0, n, blk):
+        r1 = min(n, r0 + blk)
+        b = block[:r1 - r0]
+        for j, c in enumerate(cols):
+            b[:, j] = c[r0:r1]
+        used, nt = _format_rows(b, b.view(np.uint64), precision, ord(delimiter), ord(newline), _PAIRS, out[pos:],
+                                tie_idx, tie_pos)
+        flat = b.ravel()
+        ties.extend((pos + int(tie_pos[q]), float(flat[tie_idx[q]])) for q in range(nt))
+        pos += used
+    body = memoryview(out)[:pos]
+    if not ties:
+        return body
+    # the values left out, formatted by Python's % where they belong
+    parts = []
+    start = 0
+    for p, v in ties:
+        parts.append(body[start:p])
+        parts.append((f"%.{precision}g" % v).encode("ascii"))
+        start = p
+    parts.append(body[start:])
+    return b"".join(parts)
