@@ -23,8 +23,9 @@ before and after.
 3. Start-up: ``finplan --version`` against ``python -c "import typer"``
    (goal: within 1.5x), best of N.
 4. The G-code limits check's reader on the order-8 program the command wrote:
-   ``program_move_arrays`` (whole text, arrays) against the block-by-block
-   reader it replaced (``_program_moves_blocks``, the same results).
+   ``program_move_arrays`` (the one reader, ``gcode_read.move_arrays``) against
+   the separate array reader it replaced and the block-by-block reader before
+   that (both kept in tests/_gcode_old_reader.py, the same results).
 """
 
 from __future__ import annotations
@@ -226,14 +227,20 @@ def bench_marginal_stl(tmp: Path, repeat: int) -> None:
 
 
 def bench_gcode_reader(tmp: Path, repeat: int) -> None:
-    from finplan.program.gcode import _program_moves_blocks, program_move_arrays
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _gcode_old_reader import _program_moves_blocks
+    from _gcode_old_reader import program_move_arrays as old_move_arrays
+
+    from finplan.program.gcode import program_move_arrays
 
     text = (tmp / "o8.ngc").read_text()
     lines = text.splitlines()
-    t = best_of_each({"arrays": lambda: program_move_arrays(text)}, repeat)
+    t = best_of_each({"arrays": lambda: program_move_arrays(text), "old": lambda: old_move_arrays(text)}, repeat)
     t.update(best_of_each({"blocks": lambda: _program_moves_blocks(lines)}, 1, warm=False))
-    print(f"[4] the G-code check's reader on o8.ngc ({len(lines):,} lines): whole text {t['arrays']:.3f} s, "
-          f"block by block {t['blocks']:.3f} s = {t['blocks'] / t['arrays']:.1f}x faster")
+    print(f"[4] the G-code check's reader on o8.ngc ({len(lines):,} lines): the one reader (gcode_read.move_arrays) "
+          f"{t['arrays']:.3f} s = {t['arrays'] / t['old']:.2f}x the separate reader it replaced "
+          f"({t['old']:.3f} s, tests/_gcode_old_reader.py; goal <= 1.0x within noise), block by block "
+          f"{t['blocks']:.3f} s = {t['blocks'] / t['arrays']:.1f}x slower")
 
 
 def bench_startup(repeat: int) -> None:

@@ -13,6 +13,12 @@ five wall times of
 * its polyline (arcs divided within 0.01 mm),
 
 and the ratios against the csv floor, measured in the same run.  The issue's bar: the read under 1 s.
+
+Then the limits gate's reader (:func:`finplan.program.gcode_read.move_arrays`, the one reader's
+never-refusing view) against the separate reader it replaced (``program_move_arrays`` as it was,
+kept in tests/_gcode_old_reader.py), best of five in interleaved rounds, on an 800,000-line
+three-axis program of finplan's kind (G94) and a 100,000-line five-axis one (G93, A B on every
+line, which the old reader read block by block): the goal is a ratio <= 1 within the noise.
 """
 
 from __future__ import annotations
@@ -28,7 +34,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from finplan.program.gcode_read import parse_gcode  # noqa: E402
+sys.path.insert(0, str(ROOT / "tests"))
+
+from _gcode_old_reader import program_move_arrays as old_move_arrays  # noqa: E402
+
+from finplan.program.gcode_read import move_arrays, parse_gcode  # noqa: E402
 
 N_LINES = 100_000
 
@@ -64,6 +74,54 @@ def make_program(n_lines: int = N_LINES) -> str:
     return "\n".join(head + body[: n_lines - len(head) - len(tail)] + tail) + "\n"
 
 
+def finplan_program(n_lines: int, five_axis: bool) -> str:
+    """A program as finplan writes it: header, plunge, one G1 per sample, G61.1 / G64 P at some stops."""
+    rng = np.random.default_rng(12)
+    head = ["%", "(finplan program: bench)", "G21 G90 G94 G17", "G64 P0.0100", "G0 Z20.0000"]
+    head += ["G0 X0.0000 Y0.0000 A0.000 B0.000", "M3 S20000", "G93", "G61.1 G1 Z0.0000 F120.000"] if five_axis \
+        else ["G0 X0.0000 Y0.0000", "M3 S20000", "G61.1 G1 Z0.0000 F300.0"]
+    m = n_lines - len(head) - 5
+    xyz = np.cumsum(rng.uniform(-0.05, 0.1, (m, 3)), axis=0)
+    if five_axis:
+        ab = rng.uniform(-30, 30, (m, 2))
+        f = rng.uniform(100, 9000, m)
+        body = [f"G1 X{x:.4f} Y{y:.4f} Z{z:.4f} A{a:.3f} B{b:.3f} F{ff:.3f}"
+                for (x, y, z), (a, b), ff in zip(xyz.tolist(), ab.tolist(), f.tolist())]
+    else:
+        body = [f"G1 X{x:.4f} Y{y:.4f} Z{z:.4f}" for x, y, z in xyz.tolist()]
+        body[0] = "G64 P0.0100 " + body[0] + " F750.0"
+    for i in range(97, m, 997):
+        body[i] = "G61.1 " + body[i]
+        if i + 1 < m:
+            body[i + 1] = "G64 P0.0100 " + body[i + 1]
+    tail = (["G94"] if five_axis else []) + ["G0 Z20.0000", "M5", "M2", "%"]
+    return "\n".join(head + body + tail) + "\n"
+
+
+def interleaved(fns: dict, repeat: int = 5) -> dict:
+    """Best wall time of each function [s], in interleaved rounds (the same share of the load for each)."""
+    for fn in fns.values():
+        fn()
+    out = {k: float("inf") for k in fns}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            out[k] = min(out[k], time.perf_counter() - t0)
+    return out
+
+
+def bench_limits_reader() -> None:
+    for n_lines, five in ((800_000, False), (100_000, True)):
+        text = finplan_program(n_lines, five)
+        new, old = move_arrays(text), old_move_arrays(text)
+        same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(new, old))
+        t = interleaved({"new": lambda: move_arrays(text), "old": lambda: old_move_arrays(text)})
+        kind = "five-axis G93" if five else "three-axis G94"
+        print(f"limits reader, {kind} {n_lines:,} lines: one reader {t['new']:.3f} s, old reader {t['old']:.3f} s "
+              f"= {t['new'] / t['old']:.2f}x (goal <= 1.0x within noise), same moves: {'yes' if same else 'NO'}")
+
+
 def best(fn, repeat: int = 5) -> float:
     out = []
     for _ in range(repeat):
@@ -92,6 +150,7 @@ def main() -> None:
     print(f"parse_gcode:                     {t_read * 1e3:8.1f} ms   {t_read / t_csv:5.2f} x the csv floor")
     print(f"polyline (0.01 mm chords):       {t_poly * 1e3:8.1f} ms   {t_poly / t_csv:5.2f} x the csv floor")
     print(f"read under 1 s: {'yes' if t_read < 1.0 else 'NO'}")
+    bench_limits_reader()
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -51,7 +51,8 @@ from ..errors import FinplanWarning, InputError
 from ..tolerances import TINY, TOL
 from ..units import S_PER_MIN
 
-__all__ = ["GcodeProgram", "GcodeWarning", "PROGRAM_EXTENSIONS", "read_gcode", "parse_gcode"]
+__all__ = ["GcodeProgram", "GcodeWarning", "PROGRAM_EXTENSIONS", "ProgramMoves", "ProgramPolyline", "move_arrays",
+           "parse_gcode", "polyline_point_count", "read_gcode", "scan_words"]
 
 #: file extensions read as G-code programs
 PROGRAM_EXTENSIONS = (".ngc", ".nc", ".gcode")
@@ -696,3 +697,255 @@ def _polyline(prog: GcodeProgram, chord_tol_mm: float) -> ProgramPolyline:
         ends = where[f >= 1.0]
         pts[ends + 1] = prog.end_mm[m[ends]]
     return ProgramPolyline(pts, ab, move, np.r_[1.0, frac])
+
+
+# --- the one tokeniser: words found by array operations on the bytes (both readers) -------------------
+
+#: a number read by the exact fast path, m / 10**k with at most 15 digits (m < 2**53, k <= 15): one
+#: correctly rounded division of exact floats, the float Python's float() reads from the same text
+_FAST_DIGITS = 15
+#: bytes after a letter looked at by the fast path (sign, 15 digits, the dot, the byte that ends it)
+_WINDOW = _FAST_DIGITS + 3
+_NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)")
+#: bytes of program text scanned per chunk (whole lines; the temporaries stay in the cache)
+_CHUNK_BYTES = 1 << 18
+
+
+def _scan_chunk(b: np.ndarray, letters: bytes) -> tuple[IntArray, FloatArray, IntArray, BoolArray]:
+    """Every letter of ``letters`` in the uint8 ASCII text ``b``: its byte position, the value of the
+    number after it, the byte after that number, and whether a number follows it at all.
+
+    The number is the longest ``[+-]?(\\d+\\.?\\d*|\\.\\d+)`` after the letter, found by array
+    operations on the bytes after each letter; one of more than :data:`_FAST_DIGITS` digits is
+    read by Python's ``float``.
+    """
+    lut = np.zeros(256, bool)
+    lut[np.frombuffer(letters, np.uint8)] = True
+    pos = np.flatnonzero(lut[b])
+    pad = np.concatenate([b, np.zeros(_WINDOW + 1, np.uint8)])
+    sign = (pad[pos + 1] == 43) | (pad[pos + 1] == 45)
+    start = pos + 1 + sign
+    cols = np.arange(_WINDOW)
+    # (n, WINDOW) the bytes from the number's first digit or dot (rows of a strided view: no index matrix)
+    w = np.lib.stride_tricks.sliding_window_view(pad, _WINDOW)[start]
+    digit = (w >= 48) & (w <= 57)
+    d1 = np.argmin(np.append(digit, np.zeros((len(w), 1), bool), axis=1), axis=1)  # integer digits
+    rows = np.arange(len(w))
+    has_dot = w[rows, np.minimum(d1, _WINDOW - 1)] == 46
+    after = ~digit & (cols > d1[:, None])
+    first = np.where(after.any(axis=1), np.argmax(after, axis=1), _WINDOW)
+    d2 = np.where(has_dot, first - d1 - 1, 0)  # fraction digits
+    ok = (d1 > 0) | (d2 > 0)
+    total = d1 + d2
+    fast = ok & (total <= _FAST_DIGITS) & (d1 < _WINDOW) & (first < _WINDOW)
+    end = d1 + has_dot + d2  # bytes of the number after its sign
+    m = np.zeros(len(w), np.int64)
+    top = int(end[fast].max()) if fast.any() else 0
+    for k in range(top):
+        c = w[:, k]
+        take = fast & (k < end) & (c != 46)
+        m = np.where(take, m * 10 + (c.astype(np.int64) - 48), m)
+    value = m.astype(np.float64) / 10.0 ** np.where(fast, d2, 0)
+    value = np.where(pad[pos + 1] == 45, -value, value)
+    stop = start + end
+    slow = np.flatnonzero(ok & ~fast | ~ok & (d1 >= _WINDOW))
+    if len(slow):
+        raw = b.tobytes()
+        for i in slow.tolist():
+            hit = _NUMBER.match(raw, int(pos[i]) + 1)
+            ok[i] = hit is not None
+            value[i] = float(hit.group()) if hit else math.nan
+            stop[i] = hit.end() if hit else pos[i] + 1
+    return pos, value, stop, ok
+
+
+def scan_words(b: np.ndarray, letters: bytes,
+               every: bool = False) -> tuple[Any, IntArray, FloatArray, IntArray, IntArray, BoolArray]:
+    """The words of ``letters`` in the uint8 ASCII program text ``b`` (upper case, comments removed).
+
+    Returns, per word in text order: the letter (uint8), its 0-based line, the value of the number
+    after it, its byte position, the byte after its number, and whether a number follows it.  By
+    default only the letters a number follows are returned (the byte positions then empty); with
+    ``every`` every occurrence of a letter, with its positions (where no number follows, the value
+    is meaningless).  Scanned in chunks of whole lines.  The tokeniser of both :func:`parse_gcode`
+    and :func:`move_arrays`.
+    """
+    newlines = np.flatnonzero(b == 10)
+    # chunk ends just after a line end at or beyond every _CHUNK_BYTES (the text's end last)
+    ends = newlines[np.unique(np.searchsorted(newlines, np.arange(_CHUNK_BYTES, len(b), _CHUNK_BYTES)))
+                    .clip(max=len(newlines) - 1)] + 1 if len(newlines) else np.zeros(0, np.int64)
+    bounds = np.unique(np.concatenate([[0], ends, [len(b)]])).astype(np.int64).tolist()
+    cols: list[tuple[Any, ...]] = []
+    for at, stop_at in zip(bounds[:-1], bounds[1:]):
+        pos, value, stop, ok = _scan_chunk(b[at:stop_at], letters)
+        if not every:
+            keep = np.flatnonzero(ok)
+            pos, value, ok = pos[keep], value[keep], ok[keep]
+        lo, hi = np.searchsorted(newlines, [at, stop_at]).tolist()
+        line = np.searchsorted(newlines[lo:hi] - at, pos) + lo
+        cols.append((b[at:stop_at][pos], line, value, pos + at if every else pos[:0],
+                     stop + at if every else pos[:0], ok))
+    if not cols:
+        return (np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64),
+                np.zeros(0, np.int64), np.zeros(0, bool))
+    if len(cols) == 1:
+        return cols[0]  # type: ignore[return-value]
+    return tuple(np.concatenate(x) for x in zip(*cols))  # type: ignore[return-value]
+
+
+def _last_per_line(line_of: IntArray, values: Any, n_lines: int, fill: float) -> FloatArray:
+    """(n_lines,) the last of ``values`` given on each line (``line_of`` non-decreasing), ``fill`` elsewhere."""
+    out = np.full(n_lines, fill, dtype=values.dtype if values.dtype.kind == "f" else float)
+    if len(line_of):
+        last = np.append(line_of[1:] != line_of[:-1], True)
+        out[line_of[last]] = values[last]
+    return out
+
+
+def _carry_axis(v: FloatArray, absolute: BoolArray, start: float) -> FloatArray:
+    """An axis's position after each row: ``v`` (NaN where the row has no word for it) sets it where
+    ``absolute`` and adds to it elsewhere, one row after the other from ``start`` (NaN: unset, where
+    an incremental word sets it as from 0), summed in the rows' order as a controller does."""
+    given = v == v
+    pos = _ffill_float(np.where(given & absolute, v, np.nan), start)  # the last absolute set
+    rel = given & ~absolute
+    if not rel.any():
+        return pos
+    # runs of incremental words: each summed in order from the value before it (an exact running sum)
+    idx = np.flatnonzero(given)
+    r = rel[idx]
+    run_start = idx[r & ~np.r_[False, r[:-1]]]
+    out = pos.copy()
+    at = np.flatnonzero(rel)
+    run_of = np.searchsorted(run_start, at, side="right") - 1
+    bounds = np.searchsorted(at, run_start)
+    ends = np.r_[bounds[1:], len(at)]
+    if len(run_start) * 8 < len(at):  # few runs: one cumulative sum each
+        for s, e, r0 in zip(bounds.tolist(), ends.tolist(), run_start.tolist()):
+            before = out[r0 - 1] if r0 > 0 else start
+            vals = v[at[s:e]]
+            out[at[s:e]] = np.cumsum(vals) if before != before else np.cumsum(np.r_[before, vals])[1:]
+    else:  # many short runs: one Python pass
+        vals = v[at].tolist()
+        res = [0.0] * len(at)
+        prev_run = -1
+        acc = 0.0
+        rs = run_start.tolist()
+        for q, (ru, x) in enumerate(zip(run_of.tolist(), vals)):
+            if ru != prev_run:
+                r0 = rs[ru]
+                before = float(out[r0 - 1]) if r0 > 0 else start
+                acc = x if before != before else before + x
+                prev_run = ru
+            else:
+                acc = acc + x
+            res[q] = acc
+        out[at] = res
+    # carry each run's last value down to the next given row
+    hold = np.where(given, np.arange(len(v)), -1)
+    np.maximum.accumulate(hold, out=hold)
+    return np.where(hold >= 0, out[np.maximum(hold, 0)], start)
+
+
+# --- the limits gate's view: every move's commanded position and feed, never refusing -----------------
+
+class ProgramMoves(NamedTuple):
+    """The moves of a G-code text as whole arrays (one row per G0/G1/G2/G3 block with an axis word).
+
+    line : (n,) int64, the block's program line (1-based).
+    motion : (n,) int64, the modal motion mode (0, 1, 2, 3).
+    xyz_mm : (n, 3) float, the commanded position after the block [mm] (NaN for an axis never set).
+    feed_mm_s : (n,) float, the feed [mm/s] (NaN for rapids and before any F).
+    relative : (n,) bool, the block was under G91.
+    fed : (n,) bool, the block has a feed (``feed_mm_s`` is not None in
+        :func:`finplan.program.gcode.program_moves`; under G93 a block from an axis never set has
+        the feed NaN).
+    """
+
+    line: IntArray
+    motion: IntArray
+    xyz_mm: FloatArray
+    feed_mm_s: FloatArray
+    relative: BoolArray
+    fed: BoolArray
+
+
+_MOVE_COMMENT = re.compile(r"\([^()\n]*\)")
+_MOVE_SEMICOLON = re.compile(r";[^\n]*")
+
+
+def _ascii_words(s: str) -> str:
+    """``s`` (upper-cased) with every non-ASCII decimal digit as its ASCII digit (``float`` and ``\\d``
+    read them so) and every other non-ASCII character as ``?`` (it ends a word, as it does for the
+    regular expression ``[A-Z][+-]?(\\d+\\.?\\d*|\\.\\d+)``)."""
+    import unicodedata
+
+    table = {}
+    for ch in set(s):
+        if ord(ch) > 127:
+            table[ord(ch)] = str(unicodedata.decimal(ch)) if ch.isdecimal() else "?"
+    return s.translate(table)
+
+
+def move_arrays(text: str) -> ProgramMoves:
+    """Every move of a G-code text with the modal state a controller carries to it, as whole arrays.
+
+    The reading of :func:`finplan.limits.check_program`: it never refuses (anything it does not know is
+    passed over), it reads only G (motion 0-3, G90/G91, G20/G21, G93/G94), X Y Z and F, line by line
+    as ``splitlines`` cuts the text, comments ``( ... )`` and ``;`` removed, spaces ignored; an axis
+    never set is NaN (an incremental word sets it as from 0); F is the last one given anywhere
+    (mm/min, in the block's units, under G94; under G93 blocks per minute: the feed is the block's
+    XYZ length times F).  The tokeniser (:func:`scan_words`) and the modal carry (forward fills, the
+    running sums of incremental words) are those of :func:`parse_gcode`; there is no loop per line.
+    """
+    lines = text.splitlines()
+    n_lines = len(lines)
+    s = "\n".join(lines)
+    if "(" in s:
+        s = _MOVE_COMMENT.sub("", s)
+    if ";" in s:
+        s = _MOVE_SEMICOLON.sub("", s)
+    s = s.upper().replace(" ", "")
+    if not s.isascii():
+        s = _ascii_words(s)
+    letter, line_of, value, _, _, _ = scan_words(np.frombuffer(s.encode("ascii"), np.uint8), b"GXYZF")
+
+    def of(ch: str) -> tuple[IntArray, FloatArray]:
+        pick = letter == ord(ch)
+        return line_of[pick], value[pick]
+
+    g_line, g_val = of("G")
+    uniq, inv = np.unique(g_val, return_inverse=True)
+    g = np.array([round(v, 1) for v in uniq.tolist()], dtype=float)[inv.reshape(-1)] if len(uniq) else g_val
+
+    def mode(codes: tuple[float, ...], default: float) -> FloatArray:
+        pick = np.isin(g, codes)
+        if not pick.any():
+            return np.full(n_lines, default)
+        return _ffill_float(_last_per_line(g_line[pick], g[pick], n_lines, np.nan), default)
+
+    motion = mode((0.0, 1.0, 2.0, 3.0), -1.0)
+    inch = mode((20.0, 21.0), 21.0) == 20
+    absolute = mode((90.0, 91.0), 90.0) == 90
+    inverse = mode((93.0, 94.0), 94.0) == 93
+    f_line, f_val = of("F")
+    feed = _ffill_float(_last_per_line(f_line, f_val, n_lines, np.nan), np.nan)
+    axes = [_last_per_line(*of(ch), n_lines, np.nan) for ch in "XYZ"]
+    has_axis = np.zeros(n_lines, bool)
+    for a in axes:
+        has_axis |= a == a
+    move = np.flatnonzero(has_axis & (motion >= 0))
+    scale = np.where(inch[move], MM_PER_INCH, 1.0)
+    rel = ~absolute[move]
+    xyz = np.column_stack([_carry_axis(a[move] * scale, ~rel, np.nan) for a in axes]) if len(move) \
+        else np.zeros((0, 3))
+    mot = motion[move].astype(np.int64)
+    f_move = feed[move]
+    feed_mm_s = np.where(mot != 0, f_move * scale / S_PER_MIN, np.nan)
+    fed = (mot != 0) & (f_move == f_move)
+    g93 = np.flatnonzero(fed & inverse[move])
+    if len(g93):  # the block's length (from the origin for axes unset before it) times F
+        before = np.vstack([np.full((1, 3), np.nan), xyz[:-1]])[g93]
+        dist = np.array(list(map(math.dist, np.where(before == before, before, 0.0).tolist(), xyz[g93].tolist())))
+        feed_mm_s[g93] = dist * f_move[g93] / S_PER_MIN
+    return ProgramMoves(move.astype(np.int64) + 1, mot, xyz.reshape(-1, 3), feed_mm_s, rel, fed)
