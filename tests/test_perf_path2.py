@@ -79,3 +79,54 @@ def test_fixed_columns_match_python_formatting():
     for d in (0, 3, 6):
         text = join_rows([fixed_column(x, d)]).decode()
         assert text.split("\n")[:-1] == ["%.*f" % (d, v) for v in x]
+
+
+def _old_minimal_quats(p, nrm, b, th, ph):
+    """spin_frames' minimal quaternions as computed before the column-wise version: (N, 3, 3) matrices."""
+    from finplan.trajectory import spin as sp
+    from finplan.trajectory.orientation import _frame_columns, _shepperd, _travel_columns
+
+    n = len(p)
+    corners = b[1:-1]
+    dcols = _travel_columns(p, b)
+    d_in = sp._incoming_directions(p, np.column_stack(dcols), corners)
+    f_out = sp._frames_matrix(_frame_columns(nrm, dcols, th, ph))
+    f_in = sp._frames_matrix(_frame_columns(nrm[corners], sp._cols(d_in), th, ph))
+    pos = np.arange(n) + np.searchsorted(corners, np.arange(n), side="right")
+    pos_in = corners + np.arange(len(corners))
+    N = n + len(corners)
+    fr = np.empty((N, 3, 3))
+    fr[pos], fr[pos_in] = f_out, f_in
+    where = np.empty(N, dtype=np.intp)
+    where[pos], where[pos_in] = np.arange(n), corners
+    axes, xr, yr = fr[:, :, 2], fr[:, :, 0], fr[:, :, 1]
+    psi = np.cumsum(sp._transport_angles(axes, xr, yr, where, p))
+    cs, sn = np.cos(psi)[:, None], np.sin(psi)[:, None]
+    out = np.stack([cs * xr + sn * yr, cs * yr - sn * xr, axes], axis=-1)
+    qa = _shepperd(*(out[:, i, j] for i in range(3) for j in range(3)), continuous=True)
+    return qa[pos], qa[pos_in]
+
+
+@pytest.mark.parametrize("recipe,order", [("die-hilbert4.yaml", None), ("die-zigzag.yaml", None),
+                                          ("violin-nurbs.yaml", None), ("die-hilbert5.yaml", 6)])
+@pytest.mark.parametrize("th_deg,ph_deg", [(0.0, 0.0), (10.0, 0.0), (7.0, -4.0)])
+def test_minimal_spin_columns_equal_the_matrix_version(recipe, order, th_deg, ph_deg):
+    import math
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.trajectory.spin import spin_frames
+
+    r = load_recipe(ROOT / "recipes" / recipe, [] if order is None else [f"path.order={order}"])
+    tp = plan(r).toolpath
+    rng = np.random.default_rng(3)
+    # the toolpath's own samples, and a jittered copy (other chords, other branches of Shepperd's method)
+    for p, nrm in ((tp.points_mm, tp.normals),
+                   (tp.points_mm + rng.normal(0, 0.05, tp.points_mm.shape), tp.normals + rng.normal(0, 0.2, tp.normals.shape))):
+        b = np.asarray(tp.breaks, dtype=np.intp)
+        th, ph = math.radians(th_deg), math.radians(ph_deg)
+        fr = spin_frames(p, nrm, b, "minimal", None, th, ph)
+        q, q_in = _old_minimal_quats(p, nrm, b, th, ph)
+        assert fr.quats_wxyz.tobytes() == q.tobytes()
+        assert fr.in_wxyz.tobytes() == (q_in * np.where(np.sign(np.einsum("ij,ij->i", q_in, q[b[1:-1] - 1])) < 0,
+                                                        -1.0, 1.0)[:, None]).tobytes()

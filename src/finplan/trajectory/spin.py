@@ -138,6 +138,37 @@ def _transport_angles(axes: FloatArray, xr: FloatArray, yr: FloatArray, where: A
     return np.r_[0.0, d]
 
 
+def _dot_cols(a: list[FloatArray], b: list[FloatArray]) -> FloatArray:
+    """Row dot products of two vectors given as 3 columns, as ``np.einsum("ij,ij->i", a, b)`` sums them
+    when an operand is strided: from 0.0, component 0, 1 then 2 (the same bits, the sign of a zero too)."""
+    return ((0.0 + a[0] * b[0]) + a[1] * b[1]) + a[2] * b[2]
+
+
+def _cross_cols(a: list[FloatArray], b: list[FloatArray]) -> list[FloatArray]:
+    """``np.cross`` of two vectors given as 3 columns (its products and differences: the same bits)."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _transport_angles_cols(axes: list[FloatArray], xr: list[FloatArray], yr: list[FloatArray], where: Any,
+                           points_mm: FloatArray) -> FloatArray:
+    """:func:`_transport_angles` on the frames' columns (each a list of 3 (N,) components): the same bits."""
+    a0, a1 = [c[:-1] for c in axes], [c[1:] for c in axes]
+    c = _dot_cols(a0, a1)
+    lim = -1.0 + math.sin(math.radians(SPIN_REF_MIN_DEG))
+    if np.any(c <= lim):
+        j = int(np.flatnonzero(c <= lim)[0]) + 1
+        p = np.asarray(points_mm, float)[where[j]]
+        raise PathError(f"path.spin: minimal: the tool axis reverses between two samples at path point "
+                        f"{int(where[j])} ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) mm; no rotation carries the frame")
+    v = _cross_cols(a0, a1)
+    u = [k[:-1] for k in xr]
+    vxu = _cross_cols(v, u)
+    f = _dot_cols(v, u) / (1.0 + c)
+    t = [(c * u[k] + vxu[k]) + f * v[k] for k in range(3)]
+    d = np.arctan2(_dot_cols(t, [k[1:] for k in yr]), _dot_cols(t, [k[1:] for k in xr]))
+    return np.r_[0.0, d]
+
+
 def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: str = "minimal",
                 spin_ref: Any = None, contact_angle_rad: float = 0.0, tilt_angle_rad: float = 0.0) -> SpinFrames:
     """Tool frames along a sampled path for a spin choice (see the module docstring for the convention).
@@ -170,29 +201,40 @@ def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: s
         q = tool_quats(nrm, dcols, th, ph)
         q_in = tool_quats(nrm[corners], _cols(d_in), th, ph) if len(corners) else np.zeros((0, 4))
     else:
-        f_out = _frames_matrix(_frame_columns(nrm, dcols, th, ph))
-        f_in = _frames_matrix(_frame_columns(nrm[corners], _cols(d_in), th, ph)) if len(corners) else np.zeros((0, 3, 3))
+        m_out = _frame_columns(nrm, dcols, th, ph)
+        m_in = _frame_columns(nrm[corners], _cols(d_in), th, ph) if len(corners) else None
         # the augmented sequence: every inner corner's incoming frame just before the corner sample
         pos = np.arange(n) + np.searchsorted(corners, np.arange(n), side="right")
         pos_in = corners + np.arange(len(corners))
         N = n + len(corners)
-        fr = np.empty((N, 3, 3))
-        fr[pos], fr[pos_in] = f_out, f_in
         where = np.empty(N, dtype=np.intp)
         where[pos], where[pos_in] = np.arange(n), corners
-        axes = fr[:, :, 2]
         if spin == "fixed":
             if spin_ref is None:
                 raise PathError("path.spin_ref: path.spin: fixed needs the direction x is kept along, none given")
-            out = _fixed_frames(axes, np.asarray(spin_ref, float), p, where)
+            fr = np.empty((N, 3, 3))
+            fr[pos] = _frames_matrix(m_out)
+            if m_in is not None:
+                fr[pos_in] = _frames_matrix(m_in)
+            out = _fixed_frames(fr[:, :, 2], np.asarray(spin_ref, float), p, where)
+            qa = _shepperd(*(out[:, i, j] for i in range(3) for j in range(3)), continuous=True)
         else:
-            xr, yr = fr[:, :, 0], fr[:, :, 1]
-            psi = np.cumsum(_transport_angles(axes, xr, yr, where, p))
-            cs, sn = np.cos(psi)[:, None], np.sin(psi)[:, None]
-            x = cs * xr + sn * yr
-            y = cs * yr - sn * xr  # = a x x: the reference frames are right-handed
-            out = np.stack([x, y, axes], axis=-1)
-        qa = _shepperd(*(out[:, i, j] for i in range(3) for j in range(3)), continuous=True)
+            # column by column (m[i][j]: entry (i, j) of every frame; column j is frame axis j): the same
+            # arithmetic as on (N, 3, 3) matrices, without building, striding through and stacking them
+            def merged(i: int, j: int) -> FloatArray:
+                col = np.empty(N)
+                col[pos] = m_out[i][j]
+                if m_in is not None:
+                    col[pos_in] = m_in[i][j]
+                return col
+
+            cols = [[merged(i, j) for j in range(3)] for i in range(3)]
+            xr, yr, axes = ([cols[i][j] for i in range(3)] for j in range(3))
+            psi = np.cumsum(_transport_angles_cols(axes, xr, yr, where, p))
+            cs, sn = np.cos(psi), np.sin(psi)
+            x = [cs * xr[i] + sn * yr[i] for i in range(3)]
+            y = [cs * yr[i] - sn * xr[i] for i in range(3)]  # = a x x: the reference frames are right-handed
+            qa = _shepperd(x[0], y[0], axes[0], x[1], y[1], axes[1], x[2], y[2], axes[2], continuous=True)
         q, q_in = qa[pos], qa[pos_in]
     if len(corners):
         # the incoming frame in the hemisphere of the sample before it (q itself is continuous)
