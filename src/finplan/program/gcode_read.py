@@ -52,7 +52,7 @@ from ..tolerances import TINY, TOL
 from ..units import S_PER_MIN
 
 __all__ = ["GcodeProgram", "GcodeWarning", "PROGRAM_EXTENSIONS", "ProgramMoves", "ProgramPolyline", "move_arrays",
-           "parse_gcode", "polyline_point_count", "read_gcode", "scan_words"]
+           "parse_gcode", "check_polyline_points", "polyline_point_count", "read_gcode", "scan_words"]
 
 #: file extensions read as G-code programs
 PROGRAM_EXTENSIONS = (".ngc", ".nc", ".gcode")
@@ -158,9 +158,16 @@ class GcodeProgram:
         """(k,) XYZ length of each move (helical for arcs) [mm]."""
         return _move_lengths(self)
 
-    def polyline(self, chord_tol_mm: float) -> "ProgramPolyline":
+    def polyline(self, chord_tol_mm: float, max_points: int | None = None) -> "ProgramPolyline":
         """The moves as points: lines by their ends, arcs divided so no chord strays more than
-        ``chord_tol_mm`` from the arc [mm]."""
+        ``chord_tol_mm`` from the arc [mm].
+
+        With ``max_points``, a tolerance that would divide the arcs into more points than that
+        (:func:`polyline_point_count`, counted before any point is made) is refused with a
+        :class:`~finplan.errors.PathError` naming ``path.chord_tol_mm``.
+        """
+        if max_points is not None:
+            check_polyline_points(self, chord_tol_mm, max_points)
         return _polyline(self, chord_tol_mm)
 
 
@@ -643,6 +650,38 @@ def _arc_geometry(prog: GcodeProgram, idx: IntArray) -> tuple[FloatArray, FloatA
     full = np.abs(sweep) <= TOL.angle_rad  # start == end: a full circle
     sweep = np.where(full, np.where(ccw, 2 * np.pi, -2 * np.pi), sweep)
     return th0, sweep, np.hypot(v0[:, 0], v0[:, 1]), np.hypot(v1[:, 0], v1[:, 1]), ax_idx
+
+
+def polyline_point_count(prog: GcodeProgram, chord_tol_mm: float) -> float:
+    """About how many points :meth:`GcodeProgram.polyline` makes at ``chord_tol_mm`` [mm], in float
+    (an infinite count is ``inf``, nothing is cast): one per move and the start, and per arc its sweep
+    over the angle step whose chord error ``r (1 - cos(step / 2))`` is the tolerance (within one point
+    per move of the points made: those round each arc's pieces up)."""
+    arcs = np.flatnonzero(prog.motion >= 2)
+    if not len(arcs):
+        return float(prog.n_moves + 1)
+    _, sweep, r0, r1, _ = _arc_geometry(prog, arcs)
+    r = np.maximum(r0, r1)
+    step = 2.0 * np.arccos(np.clip(1.0 - chord_tol_mm / np.maximum(r, TINY), -1.0, 1.0))
+    return float(np.sum(np.abs(sweep) / np.maximum(step, TOL.angle_rad))) + prog.n_moves + 1
+
+
+def check_polyline_points(prog: GcodeProgram, chord_tol_mm: float, max_points: int) -> None:
+    """Refuse (:class:`~finplan.errors.PathError`) a chord tolerance [mm] that would divide the program's
+    arcs into more than ``max_points`` points (:func:`polyline_point_count`), before any point is made."""
+    from ..errors import PathError
+    from ..toolpaths.model import count_text
+
+    arcs = np.flatnonzero(prog.motion >= 2)
+    if not len(arcs):
+        return
+    n_points = polyline_point_count(prog, chord_tol_mm)
+    if not n_points <= max_points:
+        _, _, r0, r1, _ = _arc_geometry(prog, arcs)
+        r = np.maximum(r0, r1)
+        raise PathError(f"{prog.source}: path.chord_tol_mm {chord_tol_mm:g} mm divides the program's {len(arcs):,} "
+                        f"arcs (radius up to {float(np.max(r)):.4g} mm) into about {count_text(n_points)} points, "
+                        f"more than the {max_points:,} a path may have; raise path.chord_tol_mm")
 
 
 def _move_lengths(prog: GcodeProgram) -> FloatArray:

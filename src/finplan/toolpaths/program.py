@@ -87,32 +87,10 @@ def generate(surface: "Surface | None", path: "PathSpec", tool: "ToolSpec") -> T
     return program_toolpath(prog, surface, path)
 
 
-def _check_arc_points(prog: "GcodeProgram", chord_tol_mm: float) -> None:
-    """Refuse a chord tolerance that would divide the program's arcs into more than ``MAX_POINTS`` points.
-
-    Counted as :meth:`GcodeProgram.polyline` divides them (chord error ``r (1 - cos(step / 2))``
-    within the tolerance), in float and before any point is made.
-    """
-    from ..program.gcode_read import _arc_geometry
-
-    arcs = np.flatnonzero(prog.motion >= 2)
-    if not len(arcs):
-        return
-    _, sweep, r0, r1, _ = _arc_geometry(prog, arcs)
-    r = np.maximum(r0, r1)
-    step = 2.0 * np.arccos(np.clip(1.0 - chord_tol_mm / np.maximum(r, TINY), -1.0, 1.0))
-    n_points = float(np.sum(np.abs(sweep) / np.maximum(step, TOL.angle_rad))) + prog.n_moves + 1
-    if not n_points <= MAX_POINTS:
-        raise PathError(f"{prog.source}: path.chord_tol_mm {chord_tol_mm:g} mm divides the program's {len(arcs):,} "
-                        f"arcs (radius up to {float(np.max(r)):.4g} mm) into about {count_text(n_points)} points, "
-                        f"more than the {MAX_POINTS:,} a path may have; raise path.chord_tol_mm")
-
-
 def program_toolpath(prog: "GcodeProgram", surface: "Surface | None", path: "PathSpec") -> Toolpath:
     """The toolpath of an interpreted program (:func:`generate` without the file)."""
     k0, k1 = program_section(prog)
-    _check_arc_points(prog, path.chord_tol_mm)
-    poly = prog.polyline(path.chord_tol_mm)
+    poly = prog.polyline(path.chord_tol_mm, max_points=MAX_POINTS)  # too many arc points: refused before any
     # the points of moves k0..k1, with the start point of k0
     idx = np.flatnonzero((poly.move >= k0) & (poly.move <= k1))
     first = int(idx[0]) - 1
