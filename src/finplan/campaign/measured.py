@@ -361,17 +361,28 @@ def _write_measurements_csv(folder: Path, store: CampaignStore) -> None:
     write_text_atomic(Path(folder) / "measurements.csv", buf.getvalue())
 
 
+def _stored_recipe(store: CampaignStore, base_dir: "str | Path") -> "Recipe":
+    """The recipe kept in the store's ``recipe_yaml``, read through finplan.yamlio's bounded loader.
+
+    The store is a file on disk like any input: a recipe text edited into an alias bomb, a deep
+    nesting or a duplicate key is refused as one DataError line (exit 2), never expanded.
+    """
+    from ..recipe import recipe_from_dict
+    from ..yamlio import load_yaml
+
+    source = f"{store.path}: recipe_yaml"
+    data = load_yaml(store.meta_value("recipe_yaml") or "", source, DataError).data
+    if not isinstance(data, Mapping):
+        raise DataError(f"{source}: the stored recipe is not a mapping")
+    return recipe_from_dict(data, base_dir, store.meta_value("source") or str(store.path))
+
+
 def _write_store_tables(store: CampaignStore, responses: Sequence[ResponseSpec]) -> None:
     """Rewrite the tables after a record: the design comes from the recipe kept in the store."""
-    import yaml
-
-    from ..recipe import recipe_from_dict
     from .runner import design_campaign
 
-    text = store.meta_value("recipe_yaml")
     try:
-        recipe = recipe_from_dict(yaml.safe_load(text or ""), store.folder,
-                                  store.meta_value("source") or str(store.path))
+        recipe = _stored_recipe(store, store.folder)
         design = design_campaign(recipe)
     except Exception:  # noqa: BLE001 - the measurements are stored; the tables follow on the next run
         _write_measurements_csv(store.folder, store)
@@ -743,14 +754,10 @@ def run_sheet(source: str | Path) -> str:
 
     p = Path(source)
     if p.is_dir():
-        import yaml
-
-        from ..recipe import recipe_from_dict
         from .runner import design_campaign
 
         with open_store(p) as store:
-            recipe = recipe_from_dict(yaml.safe_load(store.meta_value("recipe_yaml") or ""), p,
-                                      store.meta_value("source") or str(store.path))
+            recipe = _stored_recipe(store, p)
             measured = store.meta_value("experiment_source") == "measured"
             values = store.current_values() if measured else {}
             runs = _in_order(store, store.runs())

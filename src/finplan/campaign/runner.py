@@ -27,13 +27,16 @@ The analysis of a campaign (:meth:`CampaignResult.analyze`) takes the same table
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Mapping
 
-from ..errors import DesignError, FinplanError, InputError
+from ..errors import DesignError, FinplanError, InputError, Terminated
 from .single import BackendRef, Planner, resolve_backend, run_recipe
 from .single import check_recipe as backend_check
 from .store import PlannedRun  # noqa: F401  (re-exported: the runs a campaign plans)
@@ -546,6 +549,41 @@ def _backend_name(ref: BackendRef) -> str:
     return str(getattr(ref, "name", None) or getattr(ref, "__qualname__", None) or type(ref).__name__)
 
 
+class _CampaignTerminated(Terminated):
+    """SIGTERM to the campaign's own process, raised where its main thread is (see :func:`_sigterm_raises`)."""
+
+
+#: the error recorded for a run the campaign stopped because it was terminated (it runs again on resume)
+STOPPED_ERROR = "stopped: the campaign was terminated (SIGTERM); it runs again when the campaign is resumed"
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM (``timeout(1)``, systemd, ``docker stop``) raises :class:`_CampaignTerminated` in the main thread.
+
+    Python's default would end the campaign at once: no ``Error:`` line, exit -15, its workers
+    orphaned (they notice and stop their machines, see :func:`finplan.campaign.executors._watch_parent`).
+    Raised instead, the exception leaves the executor, which stops its workers (SIGTERM: a hardware
+    run feed-holds its machine first) and waits for them, then the store records the stopped runs.
+    A second SIGTERM while that happens is ignored, so it cannot cut the stop short.  Installed only
+    in the main thread over Python's default handler; the previous handler is put back.
+    """
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+
+    def on_term(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise _CampaignTerminated()
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef = "sim", *, jobs: int = 1,
                  executor: str = "local", scheduler: str | None = None, restart: bool = False,
                  timeout_s: float | None = None, execute: bool = False, port: str | None = None,
@@ -565,8 +603,27 @@ def run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef = "si
     the response against the backend's summary keys and every distinct variant's plan against
     ``machine:`` are checked (:func:`check_size`, :func:`check_runs`, :func:`check_response`):
     a bad one is exit 2 and nothing runs.
+
+    SIGTERM (in the main thread) stops the campaign: its running runs are stopped (a hardware run
+    feed-holds its machine first) and recorded as failed (:data:`STOPPED_ERROR`), ``results.csv``
+    is written for the runs done, and :class:`~finplan.errors.Terminated` (exit 143) is raised; the
+    same call resumes it.  When the campaign ends, however it ends, the temporary run folders its
+    stopped and timed-out runs left in ``runs/`` are removed.
     """
+    with _sigterm_raises():
+        return _run_campaign(recipe, folder, backend, jobs=jobs, executor=executor, scheduler=scheduler,
+                             restart=restart, timeout_s=timeout_s, execute=execute, port=port, plot=plot,
+                             keep_run_files=keep_run_files, planner=planner, start_method=start_method,
+                             progress=progress, extra=extra, max_runs=max_runs)
+
+
+def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, jobs: int, executor: str,
+                  scheduler: str | None, restart: bool, timeout_s: float | None, execute: bool,
+                  port: str | None, plot: bool, keep_run_files: bool, planner: Planner | None,
+                  start_method: str | None, progress: Callable[[ProgressEvent], None] | None,
+                  extra: Mapping[str, Any] | None, max_runs: int | None) -> CampaignResult:
     from .executors import make_executor
+    from .folders import clean_stages
     from .store import CampaignStore
 
     t0 = time.perf_counter()
@@ -609,16 +666,34 @@ def run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef = "si
         tasks = [RunTask(r.key, recipe, r.overrides, backend, str(folder / "runs" / r.key) if keep_run_files else None,
                          design.response, execute, port, plot, dict(extra or {}), planner, True) for r in todo]
         executed = 0
-        if tasks:
-            with make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method) as ex:
-                for outcome in ex.run(tasks, timeout_s=timeout_s, on_start=store.mark_running):
-                    store.finish(outcome.key, outcome.status, outcome.summary, outcome.error, outcome.wall_s)
-                    finished += outcome.status == "done"
-                    executed += 1
-                    if progress:
-                        progress(ProgressEvent(finished, total, outcome.key, outcome.status, outcome.wall_s,
-                                               outcome.error))
-        runs = tuple(store.runs())
-        results_csv, runs_csv = write_results(folder, design, runs)
+        try:
+            try:
+                if tasks:
+                    with make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method) as ex:
+                        for outcome in ex.run(tasks, timeout_s=timeout_s, on_start=store.mark_running):
+                            store.finish(outcome.key, outcome.status, outcome.summary, outcome.error,
+                                         outcome.wall_s)
+                            finished += outcome.status == "done"
+                            executed += 1
+                            if progress:
+                                progress(ProgressEvent(finished, total, outcome.key, outcome.status,
+                                                       outcome.wall_s, outcome.error))
+                runs = tuple(store.runs())
+                results_csv, runs_csv = write_results(folder, design, runs)
+            finally:  # no worker writes any more (stopped, or the pool closed): their temporary folders go
+                if keep_run_files:
+                    clean_stages(folder / "runs")
+        except _CampaignTerminated:
+            # the executor stopped the workers on its way out (a hardware run feed-held its machine); the
+            # store's own record says which runs had begun (the signal may come between two statements here)
+            running = [r.key for r in store.runs() if r.status == "running"]
+            for key in running:
+                store.finish(key, "failed", None, STOPPED_ERROR, None)
+            finished = len(store.done_keys())
+            with contextlib.suppress(FinplanError):
+                write_results(folder, design, tuple(store.runs()))
+            stopped = f", run {', '.join(running)} stopped" if running else ""
+            raise Terminated(f"terminated (SIGTERM): the campaign stopped with {finished} of {total} runs "
+                             f"done{stopped}; run the same command again to resume it") from None
     return CampaignResult(folder, design, runs, results_csv, runs_csv, executed, total - len(todo),
                           time.perf_counter() - t0)

@@ -271,7 +271,11 @@ def read_parquet(path: str | os.PathLike[str]) -> "Trajectory":
     raw = (table.schema.metadata or {}).get(PARQUET_META_KEY)
     if raw is not None:
         try:
-            doc = json.loads(raw.decode("utf-8"))
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise FileInputError(f"{path}: its finplan metadata is not a JSON object") from None
+        doc = _parse_json(text, f"{path}: finplan metadata")
+        try:
             meta = dict(doc.get("meta") or {})
         except (ValueError, AttributeError, TypeError):
             raise FileInputError(f"{path}: its finplan metadata is not a JSON object") from None
@@ -393,14 +397,65 @@ def _checked_tool(info: Any, source: str, where: str) -> dict[str, Any]:
     return out
 
 
+class _NonFinite(ValueError):
+    pass
+
+
+def _no_constant(text: str) -> float:
+    raise _NonFinite(text)
+
+
+def _nonfinite_in(obj: Any, where: str = "meta", depth: int = 0) -> str | None:
+    """Where a small JSON value (``meta``) holds a non-finite number (``1e400`` reads as inf), or None."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return where
+    if depth < 100 and isinstance(obj, dict):
+        for k, v in obj.items():
+            if (found := _nonfinite_in(v, f"{where}.{k}", depth + 1)) is not None:
+                return found
+    if depth < 100 and isinstance(obj, list):
+        for i, v in enumerate(obj):
+            if (found := _nonfinite_in(v, f"{where}[{i}]", depth + 1)) is not None:
+                return found
+    return None
+
+
+def _parse_json(text: str, source: str) -> Any:
+    """Strict ``json.loads`` of a trajectory file's JSON text, its failures as one FileInputError line.
+
+    finplan writes strict JSON (finplan/jsonio.py): ``NaN`` and ``Infinity`` are refused, so are
+    nesting beyond the decoder's recursion limit and an integer beyond Python's digit limit (a
+    number beyond the float range, read as inf, is refused by the callers' finiteness checks).
+    """
+    try:
+        return json.loads(text, parse_constant=_no_constant)
+    except _NonFinite as exc:
+        raise FileInputError(f"{source}: refused: {str(exc)[:40]} is not a finite number") from None
+    except json.JSONDecodeError as exc:
+        raise FileInputError(f"{source}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    except RecursionError:  # the C decoder unwinds cleanly; a trajectory is 3 deep
+        raise FileInputError(f"{source}: refused: lists and objects nested too deeply for a trajectory") from None
+    except ValueError as exc:  # 'Exceeds the limit (4300 digits) for integer string conversion ...'
+        raise FileInputError(f"{source}: not valid JSON for finplan ({str(exc).split(':')[0]})") from None
+
+
 def read_json(path: str | os.PathLike[str]) -> "Trajectory":
     """Read a trajectory JSON written by :func:`write_json`."""
     text = read_text(path, "trajectory JSON")
+    doc = _parse_json(text, str(path))
     try:
-        doc = json.loads(text)
         columns, rows = doc["columns"], np.asarray(doc["rows"], float)
+    except OverflowError:  # an integer of up to 4300 digits, beyond the float range
+        raise FileInputError(f"{path}: rows: a number is beyond the float range") from None
     except (ValueError, KeyError, TypeError):
         raise FileInputError(f"{path}: not a finplan trajectory JSON (needs 'columns' and 'rows')") from None
+    if not isinstance(columns, list) or not all(isinstance(c, str) for c in columns):
+        raise FileInputError(f"{path}: columns must be a list of names")
+    if rows.ndim == 2 and rows.shape[1] == len(columns) and not np.isfinite(rows).all():
+        i, j = (int(x[0]) for x in np.nonzero(~np.isfinite(rows)))
+        raise FileInputError(f"{path}: row {i + 1}: column {columns[j]} must be a finite number")
+    if (where := _nonfinite_in(doc.get("meta"))) is not None:
+        raise FileInputError(f"{path}: {where}: must be a finite number")
     if rows.ndim != 2 or rows.shape[1] != len(columns):
         raise FileInputError(f"{path}: rows must have {len(columns)} values each")
     cols = {name: rows[:, i] for i, name in enumerate(columns)}
