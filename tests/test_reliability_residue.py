@@ -90,7 +90,8 @@ def test_sigterm_to_taguchi_run_stops_its_workers_and_exits_143_with_one_line(tm
     assert all(summary is not None for _, status, summary, _ in rows if status == "done")
     assert all("terminated (SIGTERM)" in error for _, status, _, error in rows if status == "failed")
     done = sorted(k for k, status, _, _ in rows if status == "done")
-    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(done, key=str)
+    # every done run has its folder (a run that finished as the signal came may have one too: it runs again)
+    assert set(done) <= {p.name for p in (out / "runs").iterdir()}
     assert f"with {len(done)} of 18 runs done" in line
     assert (out / "results.csv").is_file()
 
