@@ -229,11 +229,15 @@ def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: s
                 return col
 
             cols = [[merged(i, j) for j in range(3)] for i in range(3)]
+            m_out = m_in = None  # merged: 9 columns fewer alive at the peak (page faults of a first plan)
             xr, yr, axes = ([cols[i][j] for i in range(3)] for j in range(3))
+            cols = None
             psi = np.cumsum(_transport_angles_cols(axes, xr, yr, where, p))
             cs, sn = np.cos(psi), np.sin(psi)
+            psi = None
             x = [cs * xr[i] + sn * yr[i] for i in range(3)]
             y = [cs * yr[i] - sn * xr[i] for i in range(3)]  # = a x x: the reference frames are right-handed
+            xr = yr = cs = sn = None
             qa = _shepperd(x[0], y[0], axes[0], x[1], y[1], axes[1], x[2], y[2], axes[2], continuous=True)
         q, q_in = qa[pos], qa[pos_in]
     if len(corners):
