@@ -9,9 +9,16 @@ figure is printed as a ratio, with the machine's load (``os.getloadavg()``)
 before and after.
 
 1. ``finplan path generate recipes/die-hilbert5.yaml --set path.order=8 -o X.<csv|parquet|json|ngc>``
-   against the plan alone in-process (``plan(recipe)``, warm) and against a
-   bare ``numpy.savetxt`` / ``pyarrow.parquet.write_table`` of the same arrays.
-   Goals: CSV within 1.5x of the plan alone, Parquet within 1.2x.
+   against the plan alone and against a bare ``numpy.savetxt`` /
+   ``pyarrow.parquet.write_table`` of the same arrays.  Goals: CSV within 1.5x
+   of the plan alone, Parquet within 1.2x.  "The plan alone" is the plan the
+   command does, in the command's conditions: the first ``plan(recipe)`` of a
+   fresh process that has set its heap as the command does
+   (:func:`finplan.trajectory.heap.keep_freed_memory`), timed inside that
+   process (start-up, imports and the recipe's loading left out: they are the
+   command's fixed costs).  The first plan of a process pays the page faults of
+   its arrays' first use, which a second ``plan()`` in a warm process does not;
+   the warm in-process plan is printed beside it, with the ratios to it.
 2. The marginal cost per path point of the command (order 8 less order 5,
    over the points added) against geomdl's evaluation of one point and normal
    (goal: at least 60x geomdl's speed), and on the STL recipe
@@ -105,6 +112,31 @@ def verdict(ok: bool) -> str:
     return "ok" if ok else "MISSED"
 
 
+#: the plan alone as the command does it: a fresh process, the command's heap setting, the first plan
+PLAN_ALONE = r'''
+import sys, time, warnings
+from finplan.trajectory.heap import keep_freed_memory
+keep_freed_memory()
+warnings.simplefilter("ignore")
+from finplan.planning import plan
+from finplan.recipe import load_recipe
+r = load_recipe(sys.argv[1], ["path.order=" + sys.argv[2]])
+t, c = time.perf_counter(), time.process_time()
+plan(r)
+print(time.perf_counter() - t, time.process_time() - c)
+'''
+
+
+def plan_alone(recipe: Path, order: int) -> tuple[float, float]:
+    """Wall and CPU time [s] of the first ``plan()`` of a fresh process (see :data:`PLAN_ALONE`)."""
+    proc = subprocess.run([sys.executable, "-c", PLAN_ALONE, str(recipe), str(order)], capture_output=True,
+                          text=True, cwd=ROOT, env=ENV)
+    if proc.returncode != 0:
+        raise SystemExit(f"the plan alone failed ({proc.returncode}):\n{proc.stderr}")
+    wall, cpu = proc.stdout.split()
+    return float(wall), float(cpu)
+
+
 def generate_cmd(recipe: Path, order: int, out: Path) -> list[str]:
     return finplan_exe() + ["path", "generate", str(recipe), "--set", f"path.order={order}", "-o", str(out)]
 
@@ -125,34 +157,45 @@ def bench_writers(tmp: Path, repeat: int) -> dict:
     table = np.column_stack([tr.t_s, tr.points_mm, tr.quats_wxyz, tr.feed_mm_s, tr.normals, tr.s_mm,
                              tr.accel_mm_s2, tr.segment])
     cmds = {ext: generate_cmd(NURBS_RECIPE, 8, tmp / f"o8{ext}") for ext in FORMATS}
-    fns = {"plan": lambda: plan(r8)}
+    fresh: dict[str, list[float]] = {"wall": [], "cpu": []}
+
+    def fresh_plan() -> None:
+        wall, cpu = plan_alone(NURBS_RECIPE, 8)
+        fresh["wall"].append(wall)
+        fresh["cpu"].append(cpu)
+
+    fns = {"warm": lambda: plan(r8), "plan": fresh_plan}
     fns.update({ext: (lambda c=c: run(c)) for ext, c in cmds.items()})
     fns["o5.csv"] = lambda: run(generate_cmd(NURBS_RECIPE, 5, tmp / "o5.csv"))
     fns["o5.parquet"] = lambda: run(generate_cmd(NURBS_RECIPE, 5, tmp / "o5.parquet"))
     fns["pyarrow"] = lambda: pq.write_table(parquet_table(tr), tmp / "bare.parquet", compression="snappy",
                                             use_dictionary=False)
     t = best_of_each(fns, repeat)
+    t["plan"] = min(fresh["wall"])  # the time inside the process, not the subprocess's
     t0 = time.perf_counter()
     np.savetxt(tmp / "bare.csv", table, fmt="%.6f", delimiter=",")
     t["savetxt"] = time.perf_counter() - t0
     print(f"[1] path generate, Hilbert order 8 on the NURBS die: {p8.toolpath.n:,} path points, {tr.n:,} samples "
           f"(best of {repeat}, interleaved)")
-    print(f"    the plan alone in-process (plan(recipe), warm): {t['plan']:.3f} s")
+    print(f"    the plan alone: the first plan(recipe) of a fresh process {t['plan']:.3f} s; a second plan in a "
+          f"warm process {t['warm']:.3f} s")
     for ext in FORMATS:
         size = (tmp / f"o8{ext}").stat().st_size / 1e6
         print(f"    finplan path generate -o o8{ext:8s} {t[ext]:7.3f} s = {t[ext] / t['plan']:5.2f}x the plan  "
-              f"({size:,.0f} MB)")
+              f"({t[ext] / t['warm']:5.2f}x the warm one; {size:,.0f} MB)")
     print(f"    goals: CSV <= 1.5x the plan: {verdict(t['.csv'] / t['plan'] <= 1.5)};  Parquet <= 1.2x: "
           f"{verdict(t['.parquet'] / t['plan'] <= 1.2)}")
     print(f"    bare numpy.savetxt of the same {table.shape[0]:,} x {table.shape[1]} array: {t['savetxt']:.3f} s "
           f"(the CSV command less the plan: {t['.csv'] - t['plan']:.3f} s, start-up and imports included)")
     print(f"    bare pyarrow write_table of the same arrays: {t['pyarrow']:.3f} s "
           f"(the Parquet command less the plan: {t['.parquet'] - t['plan']:.3f} s)")
-    cpu_plan = min(cpu_time(lambda: plan(r8)) for _ in range(2))
+    cpu_warm = min(cpu_time(lambda: plan(r8)) for _ in range(2))
+    cpu_plan = min(fresh["cpu"])
     cpu = {ext: min(cpu_time(lambda c=c: run(c), children=True) for _ in range(2)) for ext, c in cmds.items()}
     print("    in CPU time (user + system, best of 2; less sensitive to the machine's load): the plan "
-          f"{cpu_plan:.3f} s; " + ", ".join(f"{ext[1:]} {cpu[ext]:.3f} s = {cpu[ext] / cpu_plan:.2f}x"
-                                            for ext in FORMATS))
+          f"{cpu_plan:.3f} s (fresh process; warm {cpu_warm:.3f} s); "
+          + ", ".join(f"{ext[1:]} {cpu[ext]:.3f} s = {cpu[ext] / cpu_plan:.2f}x ({cpu[ext] / cpu_warm:.2f}x warm)"
+                      for ext in FORMATS))
     p5 = plan(load_recipe(NURBS_RECIPE, ["path.order=5"]))
     return {"t": t, "points8": p8.toolpath.n, "points5": p5.toolpath.n, "samples8": tr.n,
             "samples5": p5.trajectory.n, "plan8": p8}
