@@ -154,3 +154,35 @@ def test_the_arc_point_cap_is_the_polylines():
 def test_the_program_pattern_uses_no_private_reader_function():
     src = (ROOT / "src" / "finplan" / "toolpaths" / "program.py").read_text()
     assert "gcode_read import _" not in src and "_arc_geometry" not in src
+
+
+@pytest.mark.parametrize("run_len", [1, 3, 400])
+def test_the_full_model_carries_incremental_words_as_the_gate_does(run_len):
+    """parse_gcode's positions are the same running sums as move_arrays' (one carry, rs274's order)."""
+    rng = np.random.default_rng(10 + run_len)
+    lines = ["G21 G90 G94 G17", "G0 X0 Y0 Z5", "G1 Z0 F300"]
+    for _ in range(2000):
+        mode = str(rng.choice(["G90 ", "G91 "])) if rng.random() < 1.0 / run_len else ""
+        words = " ".join(f"{ch}{rng.uniform(-3, 3):.4f}" for ch in "XYZ" if rng.random() < 0.8)
+        lines.append(mode + "G1 " + (words or "X0.1"))
+    text = "\n".join(lines) + "\nM2\n"
+    prog = parse_gcode(text, "runs.ngc")
+    mv = move_arrays(text)
+    assert mv.relative.any() and np.array_equal(prog.end_mm, mv.xyz_mm)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("G1 X1.2.3 F1", "a stray decimal point"), ("G1 X1-2 F1", "a sign without a number"),
+    ("G1 X- F1", "a X word without a number"), ("G1 X. F1", "a X word without a number"),
+    ("G1 XY1 F1", "a X word without a number"), ("1 G1", "a number without a word letter"),
+    ("G1 X1 F1 X2", "two X words on one line (X2)"), ("G61.13 X1", "G61.13 (this G code)")])
+def test_the_full_reader_still_refuses_malformed_words(text, message):
+    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)").replace(".", r"\.")):
+        parse_gcode(text, "s.ngc")
+    move_arrays(text)  # the gate's reader never refuses
+
+
+def test_the_full_reader_reads_every_number_form():
+    prog = parse_gcode("G1 X+.5 Y1. Z-0000.2500 F1\nX99999999999999999999.5 Y0.1234567890123456789\n", "n.ngc")
+    assert prog.end_mm.tolist() == [[0.5, 1.0, -0.25], [float("99999999999999999999.5"), float("0.1234567890123456789"),
+                                                         -0.25]]

@@ -198,11 +198,11 @@ def parse_gcode(text: str, source: str = "<program>", lenient: bool = False) -> 
     warn: list[str] = []
     if after is not None:
         warn.append(f"{source}: line {after + 1}: text after the closing % is not run")
-    letter, value, wline, n_lines, parts = _tokenise(body, text, source)
+    letter, value, wline, n_lines, wpos, wstop = _tokenise(body, text, source)
     w_idx = np.arange(len(letter))
 
     def word_text(j: int) -> str:
-        return f"{chr(letter[j])}{parts[w_idx[j]]}"
+        return body[int(wpos[w_idx[j]]):int(wstop[w_idx[j]])]
 
     def refuse(j: int, why: str, lenient_ok: bool = False) -> None:
         msg = f"{source}: line {int(wline[j]) + 1}: {word_text(j)} ({why}) is not supported"
@@ -383,16 +383,11 @@ def parse_gcode(text: str, source: str = "<program>", lenient: bool = False) -> 
         raise InputError(f"{source}: line {ln + 1}: G{motion_of[ln]} with no feed rate (F) in effect")
 
     # positions after every line [mm, deg]: absolute words set, incremental words add
+    # (incremental words summed one after the other from the last absolute one, as rs274 does: the
+    # carry of move_arrays too)
     pos = np.zeros((n_lines, 5))
     for a, ch in enumerate(_AXES):
-        v = cols[ch] * (scale if a < 3 else 1.0)
-        given = ~np.isnan(v)
-        set_abs = given & absolute
-        inc = np.where(given & ~absolute, v, 0.0)
-        csum = np.cumsum(inc)
-        anchor = np.maximum.accumulate(np.where(set_abs, np.arange(n_lines), -1))
-        base = np.where(anchor >= 0, v[np.maximum(anchor, 0)] - csum[np.maximum(anchor, 0)], 0.0)
-        pos[:, a] = base + csum
+        pos[:, a] = _carry_axis(cols[ch] * (scale if a < 3 else 1.0), absolute, 0.0)
     end = pos[mv]
     start = np.vstack([np.zeros((1, 5)), pos[mv[:-1]]])  # the position after the previous move's line
     # (a line without axis words moves nothing, so the previous move's end is the position before mv)
@@ -441,7 +436,7 @@ _NUMBER_CHARS = np.zeros(256, dtype=bool)
 _NUMBER_CHARS[np.frombuffer(b"0123456789.+-", dtype=np.uint8)] = True
 _LETTER_CHARS = np.zeros(256, dtype=bool)
 _LETTER_CHARS[ord("A"):ord("Z") + 1] = True
-_LETTERS_TO_SPACE = str.maketrans({chr(c): " " for c in range(ord("A"), ord("Z") + 1)} | {"\n": " "})
+_ALL_LETTERS = bytes(range(ord("A"), ord("Z") + 1))
 
 
 def _strip(text: str) -> tuple[str, int | None]:
@@ -472,11 +467,13 @@ def _strip(text: str) -> tuple[str, int | None]:
     return "\n".join(lines_txt[:end_line]), after
 
 
-def _tokenise(body: str, text: str, source: str) -> tuple[Any, FloatArray, IntArray, int, list[str]]:
-    """Letters (uint8), values, 0-based lines and the number texts of the words of ``body`` (stripped).
+def _tokenise(body: str, text: str, source: str) -> tuple[Any, FloatArray, IntArray, int, IntArray, IntArray]:
+    """Letters (uint8), values, 0-based lines, the line count, and the byte spans (start, stop) of the
+    words of ``body`` (stripped).
 
-    The whole text at once: a byte table check for stray characters and letters without numbers, one
-    split for the numbers, one numpy conversion; anything irregular goes to :func:`_locate_error`.
+    The whole text at once: a byte table check for stray characters and letters without numbers, then
+    :func:`scan_words` (the tokeniser of :func:`move_arrays` too) for the numbers, each of which must
+    run to the next letter or line end; anything irregular goes to :func:`_locate_error`.
     """
     raw = body.encode("ascii", errors="replace")
     b = np.frombuffer(raw, dtype=np.uint8)
@@ -490,24 +487,18 @@ def _tokenise(body: str, text: str, source: str) -> tuple[Any, FloatArray, IntAr
         ok = bool(np.all(pos + 1 < len(b))) and bool(np.all(is_num[np.minimum(pos + 1, len(b) - 1)]))
         starts = np.flatnonzero(is_num & ~np.r_[False, is_num[:-1]])
         ok = ok and bool(np.all(starts > 0)) and bool(np.all(is_letter[np.maximum(starts - 1, 0)]))
-    parts: list[str] = []
+    letter = np.zeros(0, np.uint8)
     if ok:
-        parts = body.translate(_LETTERS_TO_SPACE).split()
-        try:
-            value = np.array(parts, dtype=float)
-        except ValueError:
-            ok = False
-        else:
-            ok = len(parts) == int(is_letter.sum())
+        letter, wline, value, wpos, wstop, good = scan_words(b, _ALL_LETTERS, every=True)
+        # the number of each word is all of its run ("X1.2.3", "X1-2" and a lone sign are not numbers)
+        bound = np.r_[np.flatnonzero(~is_num), len(b)]
+        ok = bool(np.all(good)) and bool(np.array_equal(wstop, bound[np.searchsorted(bound, wpos + 1)]))
     if not ok:
         _locate_error(body, text, source)
-    if not len(parts):
+    if not len(letter):
         raise InputError(f"{source}: no G-code blocks in the program")
-    letter = b[is_letter]
-    nl_pos = np.flatnonzero(is_nl)
-    wline = np.searchsorted(nl_pos, np.flatnonzero(is_letter))
-    n_lines = len(nl_pos) + 1
-    return letter, value, wline.astype(np.int64), n_lines, parts
+    n_lines = int(np.count_nonzero(is_nl)) + 1
+    return letter, value, wline, n_lines, wpos, wstop
 
 
 def _locate_error(body: str, text: str, source: str) -> None:
