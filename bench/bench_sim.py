@@ -244,7 +244,7 @@ def _ratio(d_s: float, dt_s: float) -> str:
 
 def end_to_end(quick: bool) -> None:
     """4. ``finplan run -o DIR`` from the command line on each shipped sim recipe: the marginal wall time per
-    simulated second (the recipe as shipped and made 8-16 times as long, at least 60 s: a lower feed, or a
+    simulated second (the recipe as shipped and made 8-64 times as long, at least 240 s: a lower feed, or a
     longer process.duration_s where the recipe fixes it; best of a few runs each), as a multiple of real time and
     against the control loop alone on the same process (its inputs given as arrays), measured here.  Beside
     it the same marginal in CPU time (the child's rusage: what a loaded machine's scheduling does not
@@ -256,21 +256,24 @@ def end_to_end(quick: bool) -> None:
 
     root = os.path.join(os.path.dirname(__file__), "..")
     reps = 3 if quick else 5
-    long_s = 60.0
+    long_s = 120.0 if quick else 240.0
     tmp = tempfile.mkdtemp(prefix="finplan-bench-sim-")
-    print("\n4. finplan run -o DIR, marginal time per simulated second (the recipe, and made 8x as long, at least "
-          f"{long_s:g} s: a start-up of a second or more jitters by 0.1 s on a loaded machine)")
+    print("\n4. finplan run -o DIR, marginal time per simulated second (the recipe, and made 8-64x as long, at "
+          f"least {long_s:g} s: a start-up of a second or more jitters by 0.1 s on a loaded machine; the short and "
+          "the long run alternate, best of each)")
     print(f"   load average {os.getloadavg()[0]:.2f} (2-core machine shared with other jobs)")
     print("   recipe                       sim_s (short/long)  wall_s (short/long)  CLI wall   CLI cpu  "
           "in-process wall/cpu  loop alone  CLI cpu / loop")
     for rec in sorted(glob.glob(os.path.join(root, "recipes", "sim-*.yaml"))):
         r = load_recipe(rec)
         d0 = r.process.duration_s or _in_process_s(rec, [], 1)[2]
-        longer = _longer(r, min(16.0, max(8.0, round(long_s / d0))))
+        longer = _longer(r, min(64.0, max(8.0, round(long_s / d0))))
         out = os.path.join(tmp, os.path.basename(rec))
         _cli_run_s(rec, [], out)  # warm the on-disk caches
-        short = [_cli_run_s(rec, [], out) for _ in range(reps)]
-        long_ = [_cli_run_s(rec, longer, out) for _ in range(reps)]
+        short, long_ = [], []
+        for _ in range(reps):  # alternating: a burst of load elsewhere falls on both
+            short.append(_cli_run_s(rec, [], out))
+            long_.append(_cli_run_s(rec, longer, out))
         w1, c1, d1 = min(x[0] for x in short), min(x[1] for x in short), short[0][2]
         w2, c2, d2 = min(x[0] for x in long_), min(x[1] for x in long_), long_[0][2]
         _in_process_s(rec, [], 1)

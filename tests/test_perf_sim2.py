@@ -130,3 +130,25 @@ def test_shipped_recipes_summary_and_trace_bytes_unchanged(key, tmp_path):
     assert written.decode("ascii") == trace_csv(res.trace)
     cols = list(res.trace)
     assert written == _savetxt([np.asarray(res.trace[c], float) for c in cols], ",".join(cols) + "\n")
+
+
+def test_small_pages_restores_numpy_setting_and_yields_to_the_user(monkeypatch):
+    from finplan.sim import engine
+
+    switch = engine._hugepage_switch()
+    if switch is None:  # pragma: no cover - a numpy without the switch
+        pytest.skip("this numpy has no madvise switch")
+    monkeypatch.delenv("NUMPY_MADVISE_HUGEPAGE", raising=False)
+    before = switch(True)
+    try:
+        with engine.small_pages():
+            assert switch(False) is False  # off inside
+        assert switch(True) is True        # back on after
+        with pytest.raises(RuntimeError), engine.small_pages():
+            raise RuntimeError("the block failed")
+        assert switch(True) is True
+        monkeypatch.setenv("NUMPY_MADVISE_HUGEPAGE", "1")
+        with engine.small_pages():
+            assert switch(True) is True    # the user's choice stands
+    finally:
+        switch(bool(before))

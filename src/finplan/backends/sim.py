@@ -155,7 +155,7 @@ class SimBackend:
         Raises the InputError family for bad input (exit 2) and
         SimulationDivergedError when the loop goes unstable (exit 1).
         """
-        from ..sim.engine import simulate
+        from ..sim.engine import small_pages
 
         options = options or RunOptions()
         recipe = plan.recipe
@@ -176,6 +176,15 @@ class SimBackend:
                 bounds = None
         if options.progress:
             options.progress(0.0, "simulating")
+        with small_pages():  # the run's arrays and the trace's buffer: see finplan.sim.engine.small_pages
+            return self._run(plan, options, bounds)
+
+    def _run(self, plan: "Plan", options: RunOptions, bounds: Any) -> RunResult:
+        """:meth:`run` from the simulation on."""
+        from ..sim.engine import simulate
+
+        recipe = plan.recipe
+        process = recipe.process
         res = simulate(plan.trajectory, process, recipe.tool, recipe.seed, bounds_mm=bounds)
         if not options.extra.get("wall_time", True):
             res.summary["wall_s"] = 0.0

@@ -8,7 +8,9 @@ random draw comes from ``numpy.random.default_rng(seed)`` streams.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -74,6 +76,40 @@ def _contact_steps(t_s: np.ndarray, cmd_n: np.ndarray, t_contact_s: float) -> "s
     return (t_s >= t_contact_s) & (cmd_n > 0)
 
 
+def _hugepage_switch() -> Any:
+    """numpy's switch of ``madvise(MADV_HUGEPAGE)`` on its large arrays (None where this numpy has none)."""
+    for name in ("numpy._core.multiarray", "numpy.core.multiarray"):
+        try:
+            mod = __import__(name, fromlist=["_set_madvise_hugepage"])
+        except ImportError:  # pragma: no cover - the other numpy layout
+            continue
+        fn = getattr(mod, "_set_madvise_hugepage", None)
+        if fn is not None:
+            return fn
+    return None  # pragma: no cover
+
+
+@contextlib.contextmanager
+def small_pages() -> Any:
+    """numpy's arrays made without ``madvise(MADV_HUGEPAGE)`` inside the block (the previous setting back
+    after it), unless the user chose one with ``NUMPY_MADVISE_HUGEPAGE``.
+
+    A run's arrays are written once, in order: with transparent huge pages on request (Linux's usual
+    ``defrag = madvise``), each 2 MB page of a new array is compacted for and zeroed by the kernel at its
+    first touch, which measured here as most of a long run's system time (``finplan run`` of seed 001 over
+    323 simulated seconds: 0.50 s of system time with huge pages, 0.18 s without; the same bytes out).
+    """
+    switch = None if "NUMPY_MADVISE_HUGEPAGE" in os.environ else _hugepage_switch()
+    if switch is None:
+        yield
+        return
+    before = switch(False)
+    try:
+        yield
+    finally:
+        switch(bool(before))
+
+
 def _patch_center(trajectory: Any) -> tuple[float, float]:
     xy = trajectory.points_mm[:, :2]
     mid = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
@@ -105,6 +141,13 @@ def simulate(trajectory: Any, process: ProcessSpec | None = None, tool: Any = No
     ------
     UnknownNameError, RecipeError, LimitError, ProjectionError (exit 2); SimulationDivergedError (exit 1).
     """
+    with small_pages():
+        return _simulate(trajectory, process, tool, seed, bounds_mm, duration_s, roughness, python)
+
+
+def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int, bounds_mm: Any,
+              duration_s: float | None, roughness: bool, python: bool) -> SimResult:
+    """:func:`simulate`'s body."""
     wall0 = time.perf_counter()
     process = process or ProcessSpec()
     if tool is None:
