@@ -552,7 +552,9 @@ def _ffill(here: IntArray, default: int) -> IntArray:
 
 
 def _ffill_float(here: FloatArray, default: float) -> FloatArray:
-    idx = np.maximum.accumulate(np.where(~np.isnan(here), np.arange(len(here)), -1))
+    """Carry the last value that is not NaN forward (``default`` before the first)."""
+    idx = np.where(here == here, np.arange(len(here)), -1)
+    np.maximum.accumulate(idx, out=idx)
     return np.where(idx >= 0, here[np.maximum(idx, 0)], default)
 
 
@@ -836,6 +838,8 @@ def _carry_axis(v: FloatArray, absolute: BoolArray, start: float) -> FloatArray:
     """An axis's position after each row: ``v`` (NaN where the row has no word for it) sets it where
     ``absolute`` and adds to it elsewhere, one row after the other from ``start`` (NaN: unset, where
     an incremental word sets it as from 0), summed in the rows' order as a controller does."""
+    if absolute.all():
+        return _ffill_float(v, start)
     given = v == v
     pos = _ffill_float(np.where(given & absolute, v, np.nan), start)  # the last absolute set
     rel = given & ~absolute
@@ -950,7 +954,7 @@ def move_arrays(text: str) -> ProgramMoves:
 
     def mode(codes: tuple[float, ...], default: float) -> FloatArray:
         pick = np.isin(g, codes)
-        if not pick.any():
+        if not np.any(pick & (g != default)):  # none given, or only the default: the default throughout
             return np.full(n_lines, default)
         return _ffill_float(_last_per_line(g_line[pick], g[pick], n_lines, np.nan), default)
 
