@@ -170,7 +170,8 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
     t_contact += process.settle_s
     mask = _contact_steps(t, cmd, t_contact)
     stats = M.force_stats(f, cmd, mask)
-    est_err = np.abs(run.force_est_n[mask] - f[mask])
+    est_err = run.force_est_n[mask] - f[mask]
+    np.abs(est_err, out=est_err)
 
     # removal over the path and the roughness patch
     fp = footprint_of(tool)

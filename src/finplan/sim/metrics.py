@@ -51,7 +51,8 @@ def step_metrics(t_s: FloatArray, force_n: FloatArray, cmd_n: FloatArray, step_s
     offset = float(np.mean(tail) - target) if len(tail) else nan
     if abs(step) < TOL.force_n:
         return StepMetrics(nan, nan, nan, 0.0, offset, float(t_s[i0]))
-    y = (force_n[i0:] - f0) / step
+    y = force_n[i0:] - f0
+    y /= step  # in place: the same values as (force_n[i0:] - f0) / step with one array fewer
 
     def first(level: float) -> float:
         hit = y >= level
@@ -74,8 +75,13 @@ def force_stats(force_n: FloatArray, cmd_n: FloatArray, mask: "FloatArray | slic
         return {"force_mean_n": math.nan, "force_std_n": math.nan, "force_pp_n": math.nan,
                 "force_max_abs_error_n": math.nan}
     mean = np.mean(f)
-    return {"force_mean_n": float(mean), "force_std_n": float(np.sqrt(np.mean(np.square(f - mean)))),
-            "force_pp_n": float(np.max(f) - np.min(f)), "force_max_abs_error_n": float(np.max(np.abs(f - c)))}
+    d = f - mean  # one scratch array for both figures (in place: the same values, no fresh pages)
+    np.square(d, out=d)
+    std = np.sqrt(np.mean(d))
+    np.subtract(f, c, out=d)
+    np.abs(d, out=d)
+    return {"force_mean_n": float(mean), "force_std_n": float(std),
+            "force_pp_n": float(np.max(f) - np.min(f)), "force_max_abs_error_n": float(np.max(d))}
 
 
 def count_crossings(t_s: FloatArray, force_n: FloatArray, target_n: float, after_s: float) -> int:
