@@ -30,9 +30,18 @@ line, so it is in the units in effect before that line; units and distance
 mode before the motion of their line; a dwell before the motion of its line);
 the program ends at ``M2``/``M30`` or at the closing ``%``.
 
-Speed: the text is tokenised by one regular expression over the whole
-program and the modal state is carried with numpy (forward fills and
-cumulative sums over the lines), so there is no Python loop per line.
+One reader: :func:`move_arrays` is the never-refusing view of the same text
+that :func:`finplan.limits.check_program` checks every move of (through
+:func:`finplan.program.gcode.program_move_arrays`): the same tokeniser
+(:func:`scan_words`) and the same modal carry (forward fills over the lines,
+incremental words summed in order from the last absolute one by
+:func:`_carry_axis`) as :func:`parse_gcode`, with its own reading rules (it
+reads only G X Y Z F and passes over the rest).
+
+Speed: the text is tokenised by array operations on its bytes (a window of
+bytes after every letter gives its number) and the modal state is carried with
+numpy (forward fills and running sums over the lines), so there is no Python
+loop per line.
 """
 
 from __future__ import annotations
@@ -482,17 +491,15 @@ def _tokenise(body: str, text: str, source: str) -> tuple[Any, FloatArray, IntAr
     is_nl = b == 10
     ok = bool(np.all(is_letter | is_num | is_nl))
     if ok and len(b):
-        # every letter followed by a number character, every number run preceded by a letter or a number
-        pos = np.flatnonzero(is_letter)
-        ok = bool(np.all(pos + 1 < len(b))) and bool(np.all(is_num[np.minimum(pos + 1, len(b) - 1)]))
+        # every number run preceded by a letter
         starts = np.flatnonzero(is_num & ~np.r_[False, is_num[:-1]])
-        ok = ok and bool(np.all(starts > 0)) and bool(np.all(is_letter[np.maximum(starts - 1, 0)]))
+        ok = bool(np.all(starts > 0)) and bool(np.all(is_letter[np.maximum(starts - 1, 0)]))
     letter = np.zeros(0, np.uint8)
     if ok:
         letter, wline, value, wpos, wstop, good = scan_words(b, _ALL_LETTERS, every=True)
-        # the number of each word is all of its run ("X1.2.3", "X1-2" and a lone sign are not numbers)
-        bound = np.r_[np.flatnonzero(~is_num), len(b)]
-        ok = bool(np.all(good)) and bool(np.array_equal(wstop, bound[np.searchsorted(bound, wpos + 1)]))
+        # a number after every letter, all of its run ("X1.2.3", "X1-2" and a lone sign are not numbers):
+        # the byte after it is no number character (a number lies inside its run)
+        ok = bool(np.all(good)) and not bool(np.any(np.r_[is_num, False][wstop]))
     if not ok:
         _locate_error(body, text, source)
     if not len(letter):
