@@ -340,18 +340,18 @@ def grbl_driver(sig: int | None = None, after_lines: int = 20, expect_hold: bool
     return drive
 
 
-def campaign_sigterm_driver(case: Case, T: Path, ctx: dict, timeout_s: float) -> Result:
+def campaign_sigterm_driver(case: Case, T: Path, ctx: dict, timeout_s: float, sig: int = signal.SIGTERM) -> Result:
     out = T / "c"
     t0 = time.perf_counter()
     err = T / "stderr.txt"
     with open(err, "wb") as fh:
         proc = subprocess.Popen(command(case, T, ctx), cwd=T, stdout=subprocess.DEVNULL, stderr=fh,
-                                start_new_session=True)
+                                preexec_fn=_preexec(case), start_new_session=True)
     try:
         _wait_for(lambda: proc.poll() is not None or (out / "runs").is_dir() and any(
             not p.name.startswith(".") for p in (out / "runs").iterdir()), timeout_s)
         if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(sig)
         proc.wait(timeout=timeout_s)
         code = proc.returncode
     except subprocess.TimeoutExpired:
@@ -452,8 +452,9 @@ def cases() -> list[Case]:
     add(Case("timeout-mid-stream", "D2", gc("--timeout-s", "3"), (1,), driver=grbl_driver()))
     add(Case("sigterm-mid-stream", "D2", gc(), (143,), driver=grbl_driver(signal.SIGTERM)))
     add(Case("ctrl-c-mid-stream", "D2", gc(), (130,), driver=grbl_driver(signal.SIGINT)))
-    add(Case("ok-controller-line-time-0.001", "D6", gc(), (0,), error_line=False,
-             driver=grbl_driver(expect_hold=False, max_fill=127, line_time_s=0.001)))
+    for lt in ("0.0", "0.001", "0.004"):
+        add(Case(f"ok-controller-line-time-{lt}", "D6", gc(), (0,), error_line=False,
+                 driver=grbl_driver(expect_hold=False, max_fill=127, line_time_s=float(lt))))
 
     # D3 -- alias bombs
     for where, tail in (("unknown", None), ("name", None), ("points", "bogus_points: {points_mm: *a9}"),
@@ -463,6 +464,8 @@ def cases() -> list[Case]:
              lambda T, ctx: (T / "rec.yaml").write_text("a: &a [*a]\n" + recipe_text("die-zigzag.yaml"))))
     add(Case("yaml-lol/info", "D3", ["surface", "info", "s.yaml"], (2,),
              surface_case_setup("yaml", LOL + "kind: plane\nsize_mm: *a9\n")))
+    add(Case("yaml-lol/path", "D3", ["path", "generate", "r.yaml", "-o", "p.csv"], (2,),
+             surface_case_setup("yaml", LOL + "kind: plane\nsize_mm: *a9\n"), absent("p.csv")))
 
     # D4 -- degenerate surfaces
     collinear = geomdl_json(net(lambda i, j: (4 * i + j, 0, 0)))
@@ -542,6 +545,17 @@ def cases() -> list[Case]:
     add(Case("run-o-unwritable-dir", "D8", ["run", SIM0, "-o", "ro/run"], (1, 2), ro_setup, absent("ro/run"),
              nobody=True))
     add(Case("read-only-empty-dir", "D8", ["taguchi", "run", L18, "-o", "ro"], (1, 2), ro_setup, nobody=True))
+
+    def ro_finished(T, ctx):
+        small = write_recipe(T, "small.yaml", recipe_text("grinding-l18.yaml"))
+        subprocess.run([FINPLAN, "taguchi", "run", str(small), "-o", str(T / "ro"), "--set", "path.order=3",
+                        "--set", "process.removal.patch_mm=0.4", "--jobs", "2"], cwd=T, capture_output=True,
+                       timeout=TIMEOUT_S * 3)
+        for q in [T / "ro", *(T / "ro").rglob("*")]:
+            os.chmod(q, 0o555 if q.is_dir() else 0o444)
+    add(Case("read-only-finished-campaign", "D8", ["taguchi", "run", "small.yaml", "-o", "ro", "--set",
+                                                   "path.order=3", "--set", "process.removal.patch_mm=0.4"],
+             (0, 1, 2), ro_finished, nobody=True))
 
     def lock_dir(T, ctx):
         (T / "c").mkdir()
@@ -710,6 +724,18 @@ def cases() -> list[Case]:
     add(Case("taguchi-run-sigterm", "residue", ["taguchi", "run", L18, "--backend", "sim", "-o", "c", "--jobs", "2"],
              (143,), driver=lambda case, T, ctx, t: campaign_sigterm_driver(case, T, ctx, t),
              check=all_of(no_stages("c"), store_consistent, says("terminated (SIGTERM)"))))
+
+    add(Case("taguchi-run-ctrl-c", "residue", ["taguchi", "run", L18, "--backend", "sim", "-o", "c", "--jobs", "2"],
+             (130,), driver=lambda case, T, ctx, t: campaign_sigterm_driver(case, T, ctx, t, signal.SIGINT),
+             check=all_of(no_stages("c"), store_consistent, says("interrupted (Ctrl-C)"))))
+    add(Case("taguchi-run-gcode-sigterm-mid-stream", "D2/residue",
+             lambda T, ctx: ["taguchi", "run", L18, "--backend", "gcode", "--port", ctx["url"], "--execute", "-o", "c",
+                             "--set", "experiment.response=streamed_lines"], (143,),
+             driver=grbl_driver(signal.SIGTERM, after_lines=40),
+             check=all_of(no_stages("c"), store_consistent, says("terminated (SIGTERM)"))))
+    add(Case("taguchi-run-timeouts-leave-no-stage", "residue", ["taguchi", "run", L18, "--backend", "sim", "-o", "c",
+                                                                "--jobs", "2", "--timeout-s", "0.3"], (1,),
+             check=all_of(no_stages("c"), says("did not finish"))))
 
     def traj(kind):
         def setup(T, ctx):

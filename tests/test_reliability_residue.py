@@ -54,29 +54,33 @@ def _stages(folder: Path) -> list[str]:
 # --- SIGTERM to taguchi run --------------------------------------------------------------------------------
 
 
-def test_sigterm_to_taguchi_run_stops_its_workers_and_exits_143_with_one_line(tmp_path):
+@pytest.mark.parametrize("sig, code, why", [(signal.SIGTERM, 143, "terminated (SIGTERM)"),
+                                           (signal.SIGINT, 130, "interrupted (Ctrl-C)")])
+def test_sigterm_or_ctrl_c_to_taguchi_run_stops_its_workers_and_exits_with_one_line(tmp_path, sig, code, why):
     out = tmp_path / "c"
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
     err = tmp_path / "stderr.txt"
     with open(err, "wb") as fh:  # a file, not a pipe: nothing blocks on a full pipe
         proc = subprocess.Popen([sys.executable, "-m", "finplan", "taguchi", "run", str(RECIPES / "grinding-l18.yaml"),
                                  "--backend", "sim", "-o", str(out), "--jobs", "2"], env=env,
-                                stdout=subprocess.DEVNULL, stderr=fh)
+                                stdout=subprocess.DEVNULL, stderr=fh,
+                                # a runner started in the background ignores SIGINT, and a child inherits that
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # one run recorded: the others are under way in the two workers (or about to be)
         assert _wait_for(lambda: proc.poll() is not None or (out / "runs").is_dir() and any(
             not p.name.startswith(".") for p in (out / "runs").iterdir())), "no run finished"
         assert proc.poll() is None, err.read_text()
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         proc.wait(timeout=BOUND_S)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     stderr = err.read_text()
-    assert proc.returncode == 143, stderr
+    assert proc.returncode == code, stderr
     line = one_error_line(stderr)
-    assert line.startswith("Error: terminated (SIGTERM): the campaign stopped with "), line
+    assert line.startswith(f"Error: {why}: the campaign stopped with "), line
     assert "run the same command again to resume it" in line
     assert _stages(out) == []  # the stopped runs' temporary folders are gone
     con = sqlite3.connect(out / "campaign.sqlite")
@@ -88,7 +92,7 @@ def test_sigterm_to_taguchi_run_stops_its_workers_and_exits_143_with_one_line(tm
     statuses = {status for _, status, _, _ in rows}
     assert "running" not in statuses and statuses <= {"pending", "done", "failed"}, rows
     assert all(summary is not None for _, status, summary, _ in rows if status == "done")
-    assert all("terminated (SIGTERM)" in error for _, status, _, error in rows if status == "failed")
+    assert all(why in error for _, status, _, error in rows if status == "failed")
     done = sorted(k for k, status, _, _ in rows if status == "done")
     # every done run has its folder (a run that finished as the signal came may have one too: it runs again)
     assert set(done) <= {p.name for p in (out / "runs").iterdir()}

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Mapping
 
-from ..errors import DesignError, FinplanError, InputError, Terminated
+from ..errors import DesignError, FinplanError, InputError, Interrupted, Terminated
 from .single import BackendRef, Planner, resolve_backend, run_recipe
 from .single import check_recipe as backend_check
 from .store import PlannedRun  # noqa: F401  (re-exported: the runs a campaign plans)
@@ -553,8 +553,25 @@ class _CampaignTerminated(Terminated):
     """SIGTERM to the campaign's own process, raised where its main thread is (see :func:`_sigterm_raises`)."""
 
 
-#: the error recorded for a run the campaign stopped because it was terminated (it runs again on resume)
-STOPPED_ERROR = "stopped: the campaign was terminated (SIGTERM); it runs again when the campaign is resumed"
+def stopped_error(why: str = "terminated (SIGTERM)") -> str:
+    """The error recorded for a run the campaign stopped (``why``: SIGTERM, Ctrl-C); it runs again on resume."""
+    return f"stopped: the campaign was {why}; it runs again when the campaign is resumed"
+
+
+#: the error recorded for a run the campaign stopped because it was terminated
+STOPPED_ERROR = stopped_error()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager
@@ -607,7 +624,7 @@ def run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef = "si
     SIGTERM (in the main thread) stops the campaign: its running runs are stopped (a hardware run
     feed-holds its machine first) and recorded as failed (:data:`STOPPED_ERROR`), ``results.csv``
     is written for the runs done, and :class:`~finplan.errors.Terminated` (exit 143) is raised; the
-    same call resumes it.  When the campaign ends, however it ends, the temporary run folders its
+    same call resumes it.  Ctrl-C does the same and raises :class:`~finplan.errors.Interrupted` (exit 130).  When the campaign ends, however it ends, the temporary run folders its
     stopped and timed-out runs left in ``runs/`` are removed.
     """
     with _sigterm_raises():
@@ -683,17 +700,22 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
             finally:  # no worker writes any more (stopped, or the pool closed): their temporary folders go
                 if keep_run_files:
                     clean_stages(folder / "runs")
-        except _CampaignTerminated:
+        except KeyboardInterrupt as exc:  # SIGTERM (_CampaignTerminated), Ctrl-C, or a hardware run's own stop
             # the executor stopped the workers on its way out (a hardware run feed-held its machine); the
             # store's own record says which runs had begun (the signal may come between two statements here)
-            running = [r.key for r in store.runs() if r.status == "running"]
-            for key in running:
-                store.finish(key, "failed", None, STOPPED_ERROR, None)
-            finished = len(store.done_keys())
-            with contextlib.suppress(FinplanError):
-                write_results(folder, design, tuple(store.runs()))
+            terminated = isinstance(exc, Terminated)
+            why = "terminated (SIGTERM)" if terminated else "interrupted (Ctrl-C)"
+            with _sigint_ignored():  # a second Ctrl-C cannot cut the record short
+                running = [r.key for r in store.runs() if r.status == "running"]
+                for key in running:
+                    store.finish(key, "failed", None, stopped_error(why), None)
+                finished = len(store.done_keys())
+                with contextlib.suppress(FinplanError):
+                    write_results(folder, design, tuple(store.runs()))
             stopped = f", run {', '.join(running)} stopped" if running else ""
-            raise Terminated(f"terminated (SIGTERM): the campaign stopped with {finished} of {total} runs "
-                             f"done{stopped}; run the same command again to resume it") from None
+            said = "" if type(exc) in (KeyboardInterrupt, _CampaignTerminated) else f"{exc}; "
+            kind = Terminated if terminated else Interrupted
+            raise kind(f"{said}{why}: the campaign stopped with {finished} of {total} runs done{stopped}; "
+                       f"run the same command again to resume it") from None
     return CampaignResult(folder, design, runs, results_csv, runs_csv, executed, total - len(todo),
                           time.perf_counter() - t0)
