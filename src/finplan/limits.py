@@ -408,9 +408,9 @@ def check_program(text: str, machine: "MachineSpec") -> list[LimitViolation]:
     import numpy as np
 
     from .errors import InputError
-    from .program.gcode import program_move_arrays
+    from .program.gcode_read import move_arrays  # the one G-code reader's never-refusing view
 
-    mv = program_move_arrays(text)
+    mv = move_arrays(text)
     # per recipe key (a box's max and min apart): the quantity, the order the block by block check
     # meets it first (move, then x y z feed), the breaching moves, their values and the limit
     found: dict[str, tuple[str, tuple[int, int], np.ndarray, np.ndarray, float]] = {}
