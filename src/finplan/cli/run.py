@@ -73,6 +73,9 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
     from ..recipe import load_recipe
 
     check_plot_path(plot, RUN_FORMATS)  # before any work
+    from ..trajectory.heap import keep_freed_memory
+
+    keep_freed_memory()  # a one-shot command: freed arrays stay in the heap for the next ones (no page faults)
     no_stdout(output, "a run folder")
     if host is not None and port is not None:
         raise InputError("--host and --port name the same thing (where to send): give one")
