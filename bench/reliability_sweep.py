@@ -120,7 +120,8 @@ def surface_case_setup(kind: str, text: str) -> Callable[[Path, dict], None]:
     def setup(T: Path, ctx: dict) -> None:
         (T / f"s.{kind}").write_text(text)
         (T / "r.yaml").write_text(f"recipe: 1\nname: r\nsurface: {T / f's.{kind}'}\ntool: {{diameter_mm: 4}}\n"
-                                  f"path: {{pattern: hilbert, order: 3}}\nmotion: {{feed_mm_s: 12.5, accel_mm_s2: 500}}\n"
+                                  f"path: {{pattern: hilbert, order: 3}}\n"
+                                  f"motion: {{feed_mm_s: 12.5, accel_mm_s2: 500}}\n"
                                   f"machine: {{max_feed_mm_s: 50, max_accel_mm_s2: 1000}}\n")
     return setup
 
@@ -471,7 +472,8 @@ def cases() -> list[Case]:
     collinear = geomdl_json(net(lambda i, j: (4 * i + j, 0, 0)))
     same = geomdl_json(net(lambda i, j: (1, 1, 1)))
     for tag, text in (("collinear", collinear), ("all-points-same", same)):
-        add(Case(f"json-points-{tag}/info", "D4", ["surface", "info", "s.json"], (2,), surface_case_setup("json", text)))
+        add(Case(f"json-points-{tag}/info", "D4", ["surface", "info", "s.json"], (2,),
+                 surface_case_setup("json", text)))
         add(Case(f"json-points-{tag}/path", "D4", ["path", "generate", "r.yaml", "-o", "p.ngc", "--set",
                                                     "output.five_axis=true"], (2,), surface_case_setup("json", text),
                  absent("p.ngc")))
@@ -600,8 +602,8 @@ def cases() -> list[Case]:
     add(Case("store-garbage-text", "D8", ["taguchi", "run", "small.yaml", "-o", "c", "--set", "path.order=3",
                                           "--set", "process.removal.patch_mm=0.4"], (2,), damaged_store("text")))
     add(Case("store-garbage-middle", "D8", ["taguchi", "run", "small.yaml", "-o", "c", "--set", "path.order=3",
-                                            "--set", "process.removal.patch_mm=0.4"], (0, 1, 2), damaged_store("middle"),
-             sound_if_accepted))
+                                            "--set", "process.removal.patch_mm=0.4"], (0, 1, 2),
+             damaged_store("middle"), sound_if_accepted))
 
     # D9 -- parser limits
     def recipe_with(prefix: str = "", suffix: str = "", name: str = "deep.yaml"):
@@ -652,7 +654,8 @@ def cases() -> list[Case]:
              lambda T, ctx, res: _strict_json_or_refused(res)))
     for tag, text, what in (("yaml-plane-huge", "kind: plane\nsize_mm: [1e300, 1e300]\n", "info"),
                             ("yaml-plane-tiny", "kind: plane\nsize_mm: [1e-300, 1e-300]\n", "path"),
-                            ("yaml-saddle-huge-height", "kind: saddle\nsize_mm: [120, 120]\nheight_mm: 1e308\n", "info"),
+                            ("yaml-saddle-huge-height", "kind: saddle\nsize_mm: [120, 120]\nheight_mm: 1e308\n",
+                             "info"),
                             ("yaml-sphere-tiny", "kind: sphere_cap\nradius_mm: 1e-300\nhalf_angle_deg: 20\n", "path")):
         argv = (["surface", "info", "s.yaml", "--format", "json"] if what == "info"
                 else ["path", "generate", "r.yaml", "-o", "p.csv"])
@@ -675,7 +678,8 @@ def cases() -> list[Case]:
         shutil.copy(SURFACES / "die.json", T / "own" / "surfaces")
         snapshot(T, ctx, ["own/surfaces/die.json"])
     add(Case("o-overwrites-own-surface", "D13", ["path", "generate", "own/recipes/die-hilbert4.yaml", "-o",
-                                                 "own/surfaces/die.json"], (2,), own, unchanged("own/surfaces/die.json")))
+                                                 "own/surfaces/die.json"], (2,), own,
+             unchanged("own/surfaces/die.json")))
 
     # D14 -- campaign checks before the first run
     add(Case("exp-response-unknown", "D14", ["taguchi", "run", L18, "--backend", "sim", "-o", "c", "--set",

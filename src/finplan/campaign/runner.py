@@ -624,8 +624,9 @@ def run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef = "si
     SIGTERM (in the main thread) stops the campaign: its running runs are stopped (a hardware run
     feed-holds its machine first) and recorded as failed (:data:`STOPPED_ERROR`), ``results.csv``
     is written for the runs done, and :class:`~finplan.errors.Terminated` (exit 143) is raised; the
-    same call resumes it.  Ctrl-C does the same and raises :class:`~finplan.errors.Interrupted` (exit 130).  When the campaign ends, however it ends, the temporary run folders its
-    stopped and timed-out runs left in ``runs/`` are removed.
+    same call resumes it.  Ctrl-C does the same and raises :class:`~finplan.errors.Interrupted`
+    (exit 130).  When the campaign ends, however it ends, the temporary run folders its stopped and
+    timed-out runs left in ``runs/`` are removed.
     """
     with _sigterm_raises():
         return _run_campaign(recipe, folder, backend, jobs=jobs, executor=executor, scheduler=scheduler,
