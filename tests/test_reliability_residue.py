@@ -246,3 +246,49 @@ def test_a_good_trajectory_json_still_reads(tmp_path, cli, trajectory_doc):
     p.write_text(json.dumps(trajectory_doc))
     code, _, stderr = cli("path", "stats", p)
     assert code == 0, stderr
+
+
+# --- SIGTERM to a measured campaign waiting at its prompt ------------------------------------------------------
+
+
+def test_sigterm_at_the_prompt_of_a_measured_campaign_is_one_line_exit_143_and_loses_nothing(tmp_path):
+    import pty
+
+    from finplan.campaign.measured import status
+    from test_campaign_measured import Controller, programs_streamed, write_recipe
+
+    recipe_file = write_recipe(tmp_path)
+    out = tmp_path / "camp"
+    with Controller() as emu:
+        master, slave = pty.openpty()
+        env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200", PYTHONPATH=str(ROOT / "src"))
+        proc = subprocess.Popen([sys.executable, "-m", "finplan", "taguchi", "run", str(recipe_file), "-b", "gcode",
+                                 "--port", emu.url, "--execute", "-o", str(out)],
+                                stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT)
+        os.close(slave)
+        try:
+            seen = b""
+
+            def prompted(what: bytes) -> bool:
+                nonlocal seen
+                while what not in seen:
+                    chunk = os.read(proc.stdout.fileno(), 4096)
+                    if not chunk:
+                        return False
+                    seen += chunk
+                return True
+
+            assert prompted(b"ra_um in"), seen
+            proc.send_signal(signal.SIGTERM)  # waiting for run 1's measurement
+            _, err = proc.communicate(timeout=BOUND_S)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            os.close(master)
+        stderr = err.decode()
+        assert proc.returncode == 143, stderr
+        assert one_error_line(stderr).startswith("Error: terminated (SIGTERM)")
+        assert programs_streamed(emu) == 1
+        st = status(out)
+        assert (st["done"], st["measured"]) == (1, 0), st

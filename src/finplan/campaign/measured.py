@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Sequence
 
-from ..errors import DataError, InputError
+from ..errors import DataError, InputError, Terminated
 from ..jsonio import json_text
 from .store import STORE_NAME, CampaignStore, StoredRun, open_store
 
@@ -428,6 +428,28 @@ def _execute_run(store: CampaignStore, todo: StoredRun, recipe: "Recipe", backen
     return "done", None, time.perf_counter() - t1
 
 
+def _terminable(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """SIGTERM during ``fn`` (a run between two hardware runs, the prompt) is one ``Error:`` line and exit
+    143 (:class:`~finplan.errors.Terminated`), not Python's silent exit -15; what is recorded stays, the
+    same call goes on (see :func:`finplan.campaign.runner._sigterm_raises`).  A hardware run handles
+    SIGTERM itself (feed hold, program stop) while it runs."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from .runner import _CampaignTerminated, _sigterm_raises
+
+        try:
+            with _sigterm_raises():
+                return fn(*args, **kwargs)
+        except _CampaignTerminated:
+            raise Terminated("terminated (SIGTERM): the campaign stopped; what it recorded stays: run the same "
+                             "command again to go on") from None
+
+    return wrapper
+
+
+@_terminable
 def run_measured(recipe: "Recipe", folder: str | Path, backend: Any = "sim", *, execute: bool = False,
                  port: str | None = None, restart: bool = False, rerun: Sequence[str] = (),
                  ask: Callable[[MeasureRequest], Mapping[str, str] | None] | None = None,
@@ -605,6 +627,7 @@ def _setting_overrides(design: Any, setting: Mapping[str, str], condition: int) 
     return levels, overrides
 
 
+@_terminable
 def confirm_campaign(recipe: "Recipe", folder: str | Path, backend: Any = "sim", n: int = 3, *,
                      worst: bool = False, execute: bool = False, port: str | None = None, alpha: float = 0.05,
                      ask: Callable[[MeasureRequest], Mapping[str, str] | None] | None = None,

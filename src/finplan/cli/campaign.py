@@ -156,7 +156,11 @@ def _prompt(req):  # a finplan.campaign.measured.MeasureRequest -> {name: text} 
         while True:
             try:
                 text = typer.prompt(f"  {spec.describe()}", default="", show_default=False)
-            except (typer.Abort, EOFError):
+            except (typer.Abort, EOFError) as exc:
+                from ..errors import Terminated
+
+                if isinstance(exc.__context__, Terminated):  # SIGTERM at the prompt (click made it Abort): exit 143
+                    raise exc.__context__ from None
                 return None
             if not text.strip():
                 return None
