@@ -261,10 +261,12 @@ def test_sigterm_at_the_prompt_of_a_measured_campaign_is_one_line_exit_143_and_l
     out = tmp_path / "camp"
     with Controller() as emu:
         master, slave = pty.openpty()
-        env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200", PYTHONPATH=str(ROOT / "src"))
+        env = dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="200", PYTHONPATH=str(ROOT / "src"),
+                   PYTHONFAULTHANDLER="1")  # a hang is reported with the child's stacks (SIGABRT below)
         proc = subprocess.Popen([sys.executable, "-m", "finplan", "taguchi", "run", str(recipe_file), "-b", "gcode",
                                  "--port", emu.url, "--execute", "-o", str(out)],
-                                stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT)
+                                stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT,
+                                preexec_fn=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
         os.close(slave)
         try:
             seen = b""
@@ -280,7 +282,12 @@ def test_sigterm_at_the_prompt_of_a_measured_campaign_is_one_line_exit_143_and_l
 
             assert prompted(b"ra_um in"), seen
             proc.send_signal(signal.SIGTERM)  # waiting for run 1's measurement
-            _, err = proc.communicate(timeout=BOUND_S)
+            try:
+                _, err = proc.communicate(timeout=BOUND_S)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGABRT)
+                _, err = proc.communicate(timeout=BOUND_S)
+                pytest.fail("no exit after SIGTERM at the prompt; the child's stacks:\n" + err.decode()[-8000:])
         finally:
             if proc.poll() is None:
                 proc.kill()
