@@ -223,10 +223,18 @@ def test_ur_timeout_stops_the_program_before_returning(tmp_path, monkeypatch):
         assert _no_run_thread_alive(before)
         assert fake.wait_for(lambda: not fake.mode["running"])
         assert 0 < fake.moves_done < 242
-    assert str(err.value).startswith("backend 'ur' timed out after 1.5 s; run stopped on request (timed out "
-                                     "after 1.5 s), near trajectory point ")
-    log = (out / "stream.log").read_text()
-    assert "! stopping the program (stop requested: timed out after 1.5 s" in log and "! dashboard: stop" in log
+    message, log = str(err.value), (out / "stream.log").read_text()
+    # two clocks may run out: the library's (it asks the backend to stop) or, on a loaded machine a moment
+    # before it, the backend's own from the program's start; either way the program is stopped, said once
+    if message.startswith("backend 'ur' timed out after 1.5 s; run stopped on request"):
+        assert message.startswith("backend 'ur' timed out after 1.5 s; run stopped on request (timed out after "
+                                  "1.5 s), near trajectory point ")
+        assert "! stopping the program (stop requested: timed out after 1.5 s" in log
+    else:
+        assert message == "backend 'ur' timed out after 1.5 s: the program was stopped"
+        assert "! stopping the program (failure: backend 'ur' timed out after 1.5 s" in log
+    assert message.count("timed out") == 1 + message.count("(timed out")
+    assert "! dashboard: stop" in log
 
 
 UR_DRIVER = """
@@ -426,3 +434,24 @@ def test_sigterm_to_a_campaign_stops_its_hardware_run_before_the_worker_exits(tm
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def test_a_backend_whose_own_clock_ran_out_too_is_reported_once():
+    """The library's timeout and the backend's own (from its program's start) may run out together: one message."""
+    from finplan.campaign.single import _guarded
+
+    def backend(stop):
+        assert stop.wait(30.0)  # told to stop by the library's clock; says its own timeout, as ur does
+        raise BackendError("backend 'fake' timed out after 0.5 s: the program was stopped")
+
+    with pytest.raises(BackendError) as err:
+        _guarded(backend, "fake", 0.5, moves_hardware=True)
+    assert str(err.value) == "backend 'fake' timed out after 0.5 s: the program was stopped"
+
+    def deaf_then_fails(stop):
+        assert stop.wait(30.0)
+        raise BackendError("serial port closed")
+
+    with pytest.raises(BackendError) as err:
+        _guarded(deaf_then_fails, "fake", 0.5, moves_hardware=True)
+    assert str(err.value) == "backend 'fake' timed out after 0.5 s; serial port closed"

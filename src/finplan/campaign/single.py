@@ -233,7 +233,10 @@ def _guarded(fn: Callable[[StopRequest], RunResult], name: str, timeout_s: float
             raise kind(f"{kind()}{how_it_stopped()}")
         if not ended:
             stop.request(f"timed out after {timeout_s:g} s")
-            raise BackendError(f"backend '{name}' timed out after {timeout_s:g} s{how_it_stopped()}")
+            said, how = f"backend '{name}' timed out after {timeout_s:g} s", how_it_stopped()
+            if how.startswith(f"; {said}"):  # the backend's own clock ran out as ours did, and said so itself
+                raise BackendError(how[2:])
+            raise BackendError(f"{said}{how}")
     if "error" in box:
         raise box["error"]
     return box["result"]
