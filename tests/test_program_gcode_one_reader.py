@@ -183,6 +183,7 @@ def test_the_full_reader_still_refuses_malformed_words(text, message):
 
 
 def test_the_full_reader_reads_every_number_form():
-    prog = parse_gcode("G1 X+.5 Y1. Z-0000.2500 F1\nX99999999999999999999.5 Y0.1234567890123456789\n", "n.ngc")
-    assert prog.end_mm.tolist() == [[0.5, 1.0, -0.25], [float("99999999999999999999.5"), float("0.1234567890123456789"),
+    # (a number beyond +-1e9 is refused: tests/test_reliability_gcode_in.py)
+    prog = parse_gcode("G1 X+.5 Y1. Z-0000.2500 F1\nX999999999.1234567890123 Y0.1234567890123456789\n", "n.ngc")
+    assert prog.end_mm.tolist() == [[0.5, 1.0, -0.25], [float("999999999.1234567890123"), float("0.1234567890123456789"),
                                                          -0.25]]

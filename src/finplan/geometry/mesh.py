@@ -17,7 +17,7 @@ import numpy as np
 
 from .._types import FloatArray, IntArray
 from ..errors import FileInputError, ProjectionError, SurfaceError
-from .base import Surface, SurfaceSample
+from .base import MAX_COORD_MM, Surface, SurfaceSample
 
 MESH_SUFFIXES = (".stl", ".ply", ".obj", ".off")
 
@@ -26,10 +26,9 @@ MESH_SUFFIXES = (".stl", ".ply", ".obj", ".off")
 _V0, _E0, _E1, _D00, _N0, _FN, _ND = 0, 3, 6, 9, 13, 22, 25
 #: rays per block in MeshSurface._hits: 4,096 x 26 gathered terms (850 kB) stay in the L2 cache
 _BLOCK = 4096
-#: largest accepted |coordinate| of a mesh vertex [mm] (a 2,000 km part). trimesh merges vertices by
-#: rounding them to int64 at 1e8 steps per unit, which overflows from about 9e10: beyond this bound a
-#: mesh is refused before any processing rather than silently merged into the wrong shape
-MAX_COORD_MM = 1e9
+# MAX_COORD_MM (geometry.base) bounds mesh vertices too: trimesh merges vertices by rounding them to
+# int64 at 1e8 steps per unit, which overflows from about 9e10, so beyond the bound a mesh is refused
+# before any processing rather than silently merged into the wrong shape
 
 
 class MeshSurface(Surface):

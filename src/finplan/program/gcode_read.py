@@ -57,6 +57,7 @@ import numpy as np
 
 from .._types import BoolArray, FloatArray, IntArray
 from ..errors import FinplanWarning, InputError
+from ..geometry.base import MAX_COORD_MM
 from ..tolerances import TINY, TOL
 from ..units import S_PER_MIN
 
@@ -212,6 +213,13 @@ def parse_gcode(text: str, source: str = "<program>", lenient: bool = False) -> 
 
     def word_text(j: int) -> str:
         return body[int(wpos[w_idx[j]]):int(wstop[w_idx[j]])]
+
+    huge = np.flatnonzero(~(np.abs(value) <= MAX_COORD_MM))  # also inf: 400 digits; nothing sane is larger
+    if len(huge):
+        j = int(huge[0])
+        word = word_text(j)
+        raise InputError(f"{source}: line {int(wline[j]) + 1}: {word[:24]}{'...' if len(word) > 24 else ''}: "
+                         f"a number beyond +-{MAX_COORD_MM:.0e} is not supported")
 
     def refuse(j: int, why: str, lenient_ok: bool = False) -> None:
         msg = f"{source}: line {int(wline[j]) + 1}: {word_text(j)} ({why}) is not supported"
