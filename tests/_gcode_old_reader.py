@@ -192,6 +192,11 @@ def _moves_from_rows(rows: list[tuple[int, int, list[float], float | None, bool]
 
 def _program_moves_blocks(lines: list[str]) -> ProgramMoves:
     """The moves block by block, the modal state carried as a controller does (every mode, G91 and G93)."""
+    return _moves_from_rows(block_rows(lines))
+
+
+def block_rows(lines: list[str]) -> list[tuple[int, int, list[float], float | None, bool]]:
+    """(line, motion, xyz_mm, feed_mm_s or None, relative) of every move, read block by block."""
     pos = [math.nan, math.nan, math.nan]
     motion, absolute, inch, inverse, feed = None, True, False, False, None
     out = []
@@ -231,4 +236,4 @@ def _program_moves_blocks(lines: list[str]) -> ProgramMoves:
             else:
                 feed_mm_s = feed * scale / S_PER_MIN
         out.append((number, motion, list(pos), feed_mm_s, not absolute))
-    return _moves_from_rows(out)
+    return out

@@ -10,63 +10,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from _gcode_old_reader import block_rows
 from finplan.errors import InputError
 from finplan.limits import LimitViolation, check_program, exceeds
 from finplan.program.gcode import program_move_arrays, program_moves
 from finplan.tolerances import TOL
-from finplan.units import S_PER_MIN
-
-_WORDS = re.compile(r"([A-Z])([+-]?(?:\d+\.?\d*|\.\d+))")
-
 
 def reference_moves(text):
-    pos = [math.nan, math.nan, math.nan]
-    motion, absolute, inch, inverse, feed = None, True, False, False, None
-    out = []
-    for number, raw in enumerate(text.splitlines(), start=1):
-        line = re.sub(r"\([^()]*\)", "", raw).split(";", 1)[0].upper().replace(" ", "")
-        axes = {}
-        f_here = None
-        for letter, value in _WORDS.findall(line):
-            v = float(value)
-            if letter == "G":
-                g = round(v, 1)
-                if g in (0, 1, 2, 3):
-                    motion = int(g)
-                elif g in (90, 91):
-                    absolute = g == 90
-                elif g in (20, 21):
-                    inch = g == 20
-                elif g in (93, 94):
-                    inverse = g == 93
-            elif letter in "XYZ":
-                axes["XYZ".index(letter)] = v
-            elif letter == "F":
-                f_here = v
-        if f_here is not None:
-            feed = f_here
-        if not axes or motion is None:
-            continue
-        scale = 25.4 if inch else 1.0
-        start = list(pos)
-        for i, v in axes.items():
-            pos[i] = v * scale if absolute or math.isnan(pos[i]) else pos[i] + v * scale
-        feed_mm_s = None
-        if motion != 0 and feed is not None:
-            if inverse:
-                dist = math.dist([0 if math.isnan(a) else a for a in start], pos)
-                feed_mm_s = dist * (f_here if f_here is not None else feed) / S_PER_MIN
-            else:
-                feed_mm_s = feed * scale / S_PER_MIN
-        out.append({"line": number, "motion": motion, "xyz_mm": tuple(pos), "feed_mm_s": feed_mm_s,
-                    "relative": not absolute})
-    return out
+    """The block-by-block reader (tests/_gcode_old_reader.py), one dict per move."""
+    return [{"line": number, "motion": motion, "xyz_mm": tuple(pos), "feed_mm_s": feed_mm_s, "relative": rel}
+            for number, motion, pos, feed_mm_s, rel in block_rows(text.splitlines())]
 
 
 def reference_check(text, machine):
