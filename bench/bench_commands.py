@@ -51,6 +51,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from _timing import best_of_each, geomdl_point_normal_s, hilbert8_uv, load  # noqa: E402
+
 NURBS_RECIPE = ROOT / "recipes" / "die-hilbert5.yaml"
 STL_RECIPE = ROOT / "recipes" / "die-stl-hilbert.yaml"
 FORMATS = (".csv", ".parquet", ".json", ".ngc")
@@ -89,23 +91,6 @@ def cpu_time(fn, children: bool = False) -> float:
     return (b.ru_utime - a.ru_utime) + (b.ru_stime - a.ru_stime)
 
 
-def best_of_each(fns: dict, repeat: int, warm: bool = True) -> dict:
-    """Best wall time of each function [s], in interleaved rounds (the same share of the load for each)."""
-    if warm:
-        for fn in fns.values():
-            fn()
-    best = {k: float("inf") for k in fns}
-    for _ in range(repeat):
-        for k, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            best[k] = min(best[k], time.perf_counter() - t)
-    return best
-
-
-def load() -> str:
-    a, b, c = os.getloadavg()
-    return f"load average {a:.2f} {b:.2f} {c:.2f} on {os.cpu_count()} cores"
 
 
 def verdict(ok: bool) -> str:
@@ -202,24 +187,7 @@ def bench_writers(tmp: Path, repeat: int) -> dict:
 
 
 def bench_marginal_nurbs(res: dict, subset: int, repeat: int) -> None:
-    from geomdl import operations
-
-    from finplan.toolpaths.hilbert import hilbert_cells
-
-    p8 = res["plan8"]
-    die = p8.surface
-    cells = hilbert_cells(8)
-    uv = (cells + 0.5) / 256.0
-    g = die.to_geomdl()
-    pick = np.linspace(0, len(uv) - 1, subset).astype(int)
-    gu, gv = die.to_geomdl_params(uv[pick, 0], uv[pick, 1])
-
-    def geomdl_subset():
-        for a, b in zip(gu.tolist(), gv.tolist()):
-            g.evaluate_single((a, b))
-            operations.normal(g, (float(a), float(b)))
-
-    per_geomdl = best_of_each({"g": geomdl_subset}, max(1, repeat // 2), warm=False)["g"] / subset
+    per_geomdl = geomdl_point_normal_s(res["plan8"].surface, hilbert8_uv(), subset, max(1, repeat // 2))
     t = res["t"]
     dn = res["points8"] - res["points5"]
     print(f"[2] marginal cost per path point (order 8 less order 5, {dn:,} points) on the NURBS die:")

@@ -29,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+import _timing  # noqa: E402
 from finplan.geometry import load_surface  # noqa: E402
 from finplan.recipe import recipe_from_dict  # noqa: E402
 from finplan.toolpaths import generate_toolpath  # noqa: E402
@@ -45,20 +46,8 @@ def best_of(fn, repeat: int | None = None) -> float:
 
 
 def best_of_each(fns: dict, repeat: int | None = None) -> dict:
-    """Best wall time of each function [s], timed in interleaved rounds after one warm-up run each.
-
-    Interleaving gives every measurement the same share of the machine's
-    load, so that ratios between them are fair on a busy machine.
-    """
-    for fn in fns.values():
-        fn()
-    best = {k: float("inf") for k in fns}
-    for _ in range(repeat or REPEAT):
-        for k, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            best[k] = min(best[k], time.perf_counter() - t)
-    return best
+    """Best wall time of each function [s], interleaved rounds after one warm-up run each (REPEAT rounds)."""
+    return _timing.best_of_each(fns, repeat or REPEAT)
 
 
 def plan_once(surface, recipe):
@@ -78,24 +67,14 @@ def bench_nurbs(subset: int) -> None:
     plan_once(die, r)  # warm up (imports, caches)
     tp, tr = plan_once(die, r)
     t_plan = best_of(lambda: plan_once(die, r))
-    # geomdl on the same (u, v): the cell centres of the path
-    from finplan.toolpaths.hilbert import hilbert_cells
-
-    cells = hilbert_cells(8)
-    uv = (cells + 0.5) / 256.0
+    # geomdl on the same (u, v): the cell centres of the path; best of 3 like finplan's best of N (one
+    # slow run on a busy machine would flatter the ratio)
+    uv = _timing.hilbert8_uv()
+    t_geomdl = _timing.geomdl_point_normal_s(die, uv, subset, 3, warm=True) * len(uv)
+    # same numbers?
     g = die.to_geomdl()
     pick = np.linspace(0, len(uv) - 1, subset).astype(int)
     gu, gv = die.to_geomdl_params(uv[pick, 0], uv[pick, 1])
-    from geomdl import operations
-
-    def geomdl_subset():
-        for a, b in zip(gu.tolist(), gv.tolist()):
-            g.evaluate_single((a, b))
-            operations.normal(g, (float(a), float(b)))
-
-    # best of 3 like finplan's best of N: one slow run on a busy machine would flatter the ratio
-    t_geomdl = best_of(geomdl_subset, repeat=3) * len(uv) / subset
-    # same numbers?
     ref = np.array([g.evaluate_single((a, b)) for a, b in zip(gu[:50].tolist(), gv[:50].tolist())])
     mine = die.evaluate(uv[pick[:50], 0], uv[pick[:50], 1]).points_mm
     print(f"[1] Hilbert order 8 on the NURBS die: {tp.n:,} points, {tr.n:,} samples, {tp.n_moves:,} moves")

@@ -25,6 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from _timing import best_of_each  # noqa: E402
 from finplan.geometry import load_surface  # noqa: E402
 from finplan.program.krl import krl_program  # noqa: E402
 from finplan.program.rapid import rapid_program  # noqa: E402
@@ -35,19 +36,6 @@ from finplan.robots.base import DHChain  # noqa: E402
 from finplan.robots.spec import FrameSpec, RobotSpec  # noqa: E402
 from finplan.toolpaths import generate_toolpath  # noqa: E402
 from finplan.trajectory.build import build_trajectory  # noqa: E402
-
-
-def best_of_each(fns: dict, repeat: int) -> dict:
-    """Best wall time of each function [s], interleaved rounds after one warm-up run each."""
-    for fn in fns.values():
-        fn()
-    best = {k: float("inf") for k in fns}
-    for _ in range(repeat):
-        for k, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            best[k] = min(best[k], time.perf_counter() - t)
-    return best
 
 
 def main() -> None:
