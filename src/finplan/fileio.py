@@ -359,6 +359,26 @@ def _umask() -> int:
     return mask
 
 
+def write_chunks(fh: IO, chunks: Iterable[bytes]) -> None:
+    """Write the byte ``chunks`` to the binary file ``fh`` in order, each write overlapping the making of
+    the next one.
+
+    The writes run on one writer thread (a write's system call runs without the GIL, and so does the
+    compiled CSV formatter that makes the chunks), at most one chunk ahead of the maker; an error of a
+    write is raised here, at the next chunk, and one of the maker after the pending write has ended.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1, thread_name_prefix="finplan-write") as pool:
+        pending = None
+        for chunk in chunks:
+            if pending is not None:
+                pending.result()
+            pending = pool.submit(fh.write, chunk)
+        if pending is not None:
+            pending.result()
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
     with atomic_write(path, "w") as fh:

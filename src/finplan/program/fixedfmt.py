@@ -24,7 +24,17 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["fixed_block", "fixed_column", "int_block", "const_block", "join_rows", "text_block", "repr_column"]
+__all__ = ["fixed_block", "fixed_column", "int_block", "const_block", "join_rows", "text_block", "repr_column",
+           "compiled_rows", "HAVE_COMPILED"]
+
+try:  # the optional C formatter (setup.py builds it where a compiler is found): the same bytes, ~4x faster
+    from .._fastfmt import format_rows as _format_rows
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _format_rows = None
+#: True when :func:`compiled_rows` can run (finplan._fastfmt was built)
+HAVE_COMPILED = _format_rows is not None
+#: bytes of text :func:`compiled_rows` formats per call (and per chunk it yields)
+COMPILED_CHUNK_BYTES = 1 << 22
 
 #: the largest |x| 10**d formatted from its scaled integer (an exact float integer range, margin kept)
 _EXACT_LIMIT = 2.0 ** 52
@@ -325,3 +335,50 @@ def repr_column(x: np.ndarray, decimals: int, nan: str = "null") -> "np.ndarray 
         if max(len(t) for t in patch.values()) > fixed.shape[1]:  # wider than the fixed-point text
             return text_block([repr(t) for t in (q / f + 0.0).tolist()])
     return _Repr(fixed, keep, patch)
+
+
+def compiled_rows(columns: Sequence[tuple[np.ndarray, "int | None"]], tail: str = "", sep: str = ",",
+                  end: str = "\n", chunk_bytes: int = COMPILED_CHUNK_BYTES, threads: int = 2):
+    """The rows of ``columns`` as text, formatted by the compiled formatter, in order, as bytearray chunks.
+
+    ``columns``: ``(values, decimals)`` per field, ``decimals`` None for an integer column (``str(v)``),
+    else ``'%.<decimals>f' % v`` with NaN as the empty field, exactly as :func:`fixed_column` and
+    :func:`int_block` write them through :func:`join_rows`; ``tail`` (constant text) follows the
+    last column after one more ``sep``.  With ``threads`` > 1 the blocks of rows are formatted by
+    that many threads at once (the formatter runs without the GIL), the chunks still yielded in
+    order.  Raises RuntimeError where the formatter was not built (check :data:`HAVE_COMPILED`).
+    """
+    if _format_rows is None:
+        raise RuntimeError("finplan._fastfmt was not built: use join_rows")
+    n = len(columns[0][0]) if columns else 0
+    cols = tuple(np.asarray(v, np.float64) if d is not None else np.asarray(v).astype(np.int64, copy=False)
+                 for v, d in columns)
+    decs = tuple(-1 if d is None else int(d) for _, d in columns)
+    tail_b = tail.encode("ascii")
+    size = max(int(chunk_bytes), 64 * 1024)
+
+    def block(a: int, b: int) -> list[bytearray]:
+        out = []
+        while a < b:
+            buf = bytearray(size)
+            a, used = _format_rows(buf, cols, decs, tail_b, a, b, sep, end)
+            del buf[used:]
+            out.append(buf)
+        return out
+
+    # rows per block: about one chunk of text (a row's text is at most 32 bytes a value, plus the tail)
+    rows = max(1, size // (32 * len(cols) + len(tail_b) + 2))
+    bounds = [(a, min(a + rows, n)) for a in range(0, n, rows)]
+    if threads <= 1 or len(bounds) < 4:
+        for a, b in bounds:
+            yield from block(a, b)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads) as pool:
+        ahead = [pool.submit(block, a, b) for a, b in bounds[:threads]]
+        for k in range(len(bounds)):
+            done = ahead.pop(0)
+            if k + threads < len(bounds):
+                ahead.append(pool.submit(block, *bounds[k + threads]))
+            yield from done.result()

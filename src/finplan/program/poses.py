@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 
 from ..errors import FileInputError
-from ..fileio import atomic_write, read_text
+from ..fileio import atomic_write, read_text, write_chunks
 from ..jsonio import json_safe, json_text
 from ..tolerances import TOL
 
@@ -100,16 +100,21 @@ def csv_layout(tr: "Trajectory", decimals: int = 6) -> tuple[list[str], list[tup
     return names, columns, ",".join(tail)
 
 
-def csv_chunks(tr: "Trajectory", decimals: int = 6, block_rows: int = CSV_BLOCK_ROWS):
+def csv_chunks(tr: "Trajectory", decimals: int = 6, block_rows: int = CSV_BLOCK_ROWS, compiled: bool = True):
     """The bytes of the trajectory CSV, header first, then blocks of ``block_rows`` rows.
 
-    Formatted a whole column at a time (:mod:`finplan.program.fixedfmt`): byte for byte the
-    text pandas' ``to_csv(float_format="%.<decimals>f")`` writes for the same frame.
+    Byte for byte the text pandas' ``to_csv(float_format="%.<decimals>f")`` writes for the same
+    frame: formatted by the compiled formatter (:func:`finplan.program.fixedfmt.compiled_rows`)
+    where it was built and ``compiled`` is True, else a whole column at a time by numpy
+    (:func:`finplan.program.fixedfmt.join_rows`, the reference).
     """
-    from .fixedfmt import const_block, fixed_column, int_block, join_rows
+    from .fixedfmt import HAVE_COMPILED, compiled_rows, const_block, fixed_column, int_block, join_rows
 
     names, columns, tail = csv_layout(tr, decimals)
     yield (",".join(names) + "\n").encode("ascii")
+    if compiled and HAVE_COMPILED:
+        yield from compiled_rows(columns, tail)
+        return
     n = len(tr.t_s)
     for a in range(0, n, block_rows):
         b = min(a + block_rows, n)
@@ -132,8 +137,7 @@ def write_csv(tr: "Trajectory", path: "str | os.PathLike[str] | TextIO", decimal
             path.write(chunk.decode("ascii"))
         return None
     with atomic_write(path, "wb") as fh:
-        for chunk in csv_chunks(tr, decimals):
-            fh.write(chunk)
+        write_chunks(fh, csv_chunks(tr, decimals))  # each write overlaps the formatting of the next chunk
     return Path(path)
 
 

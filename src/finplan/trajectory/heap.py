@@ -15,10 +15,17 @@ the order-8 die either way); only the return of freed memory to the kernel waits
 process exits, which a one-shot command does a moment later.  Numbers and bytes are unchanged:
 only where the memory comes from differs.  Nothing happens outside glibc (other C libraries,
 other systems), where the call is a no-op.
+
+It also switches off numpy's ``madvise(MADV_HUGEPAGE)`` on large arrays for the rest of the
+process (unless the user chose a setting with ``NUMPY_MADVISE_HUGEPAGE``): with Linux's usual
+``defrag = madvise``, each 2 MB page of a new array is compacted for at its first touch, which
+measured here as 0.3-0.7 s of system time in the order-8 die's first plan (1.5-1.9 s of wall
+time against 1.2 s without; 4x more, but cheaper, 4 KiB page faults).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 
 #: mallopt parameters (glibc's malloc.h)
@@ -43,6 +50,7 @@ def keep_freed_memory() -> bool:
         return True
     if not sys.platform.startswith("linux"):
         return False
+    _small_pages()
     try:
         import ctypes
 
@@ -55,3 +63,18 @@ def keep_freed_memory() -> bool:
     _done = bool(mallopt(_M_MMAP_THRESHOLD, HEAP_THRESHOLD_BYTES)) and bool(
         mallopt(_M_TRIM_THRESHOLD, HEAP_THRESHOLD_BYTES))
     return _done
+
+
+def _small_pages() -> None:
+    """numpy's huge-page advice off for this process, unless ``NUMPY_MADVISE_HUGEPAGE`` chose it."""
+    if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return
+    for name in ("numpy._core.multiarray", "numpy.core.multiarray"):
+        try:
+            mod = __import__(name, fromlist=["_set_madvise_hugepage"])
+        except ImportError:  # pragma: no cover - the other numpy layout
+            continue
+        switch = getattr(mod, "_set_madvise_hugepage", None)
+        if switch is not None:
+            switch(False)
+            return

@@ -1,0 +1,259 @@
+/* finplan._fastfmt: rows of numeric columns as CSV text, byte for byte Python's '%.<d>f' % x.
+ *
+ * An optional compiled speed-up of finplan.program.fixedfmt (the numpy formatter, which stays the
+ * reference and the fallback where this module was not built).  One call formats rows
+ * [start, stop) of a set of 1-D columns into a caller's buffer, with the GIL released:
+ *
+ *   format_rows(out, columns, decimals, tail, start, stop, sep, end) -> (next_row, used_bytes)
+ *
+ * columns: 1-D float64 (format 'd') or int64 arrays (any stride), one value per row; decimals[i] >= 0 for a float
+ * column, < 0 for an int64 one (written as str(v)).  tail: bytes appended to every row after the
+ * last column and one more separator (nothing when empty).  Each row ends with `end`.  A row is
+ * only started while the buffer has room for its longest possible text, so a call may stop early:
+ * next_row says where to go on.
+ *
+ * How the digits are exact.  For a finite x, p = |x| 10^d is one correctly rounded product
+ * (10^d is exact for d <= 22), within half an ulp of the exact product.  While p < 2^52, q = rint(p)
+ * is the correctly rounded integer of the exact product unless p's fraction lies within one ulp of
+ * a half; those values, and values with p >= 2^52 or not finite, are written by the C library's
+ * snprintf("%.*f"), which is exact (glibc converts the binary value in full precision and rounds
+ * half to even, as Python's own formatter does).  NaN is the empty field (pandas' to_csv writes it
+ * so).  A negative sign is kept on values that round to zero ("-0.000000"), as Python writes them.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#define MAX_COLUMNS 256
+#define MAX_DECIMALS 22
+/* the longest text of one value: '-', 309 integer digits, '.', 22 decimals (and room to spare) */
+#define MAX_VALUE_BYTES 352
+
+static const double P10[MAX_DECIMALS + 1] = {
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11,
+    1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+
+static char DIGIT_PAIRS[200];
+
+static void init_pairs(void) {
+    for (int i = 0; i < 100; i++) {
+        DIGIT_PAIRS[2 * i] = (char)('0' + i / 10);
+        DIGIT_PAIRS[2 * i + 1] = (char)('0' + i % 10);
+    }
+}
+
+/* the decimal digits of u (no leading zeros; "0" for 0) at dst; returns the count */
+static inline int put_uint(char *dst, uint64_t u) {
+    char tmp[24];
+    int n = 0;
+    while (u >= 100) {
+        unsigned r = (unsigned)(u % 100);
+        u /= 100;
+        tmp[22 - n] = DIGIT_PAIRS[2 * r + 1];
+        tmp[21 - n] = DIGIT_PAIRS[2 * r];
+        n += 2;
+    }
+    if (u >= 10) {
+        tmp[22 - n] = DIGIT_PAIRS[2 * u + 1];
+        tmp[21 - n] = DIGIT_PAIRS[2 * u];
+        n += 2;
+    } else {
+        tmp[22 - n] = (char)('0' + u);
+        n += 1;
+    }
+    memcpy(dst, tmp + 23 - n, (size_t)n);
+    return n;
+}
+
+/* exactly `width` digits of u, zero-filled on the left */
+static inline void put_fixed_width(char *dst, uint64_t u, int width) {
+    int i = width;
+    while (i >= 2) {
+        unsigned r = (unsigned)(u % 100);
+        u /= 100;
+        dst[i - 1] = DIGIT_PAIRS[2 * r + 1];
+        dst[i - 2] = DIGIT_PAIRS[2 * r];
+        i -= 2;
+    }
+    if (i == 1)
+        dst[0] = (char)('0' + u % 10);
+}
+
+/* the next double above p >= 0 (finite), less p: numpy's spacing(p) */
+static inline double spacing_up(double p) {
+    uint64_t bits;
+    double next;
+    memcpy(&bits, &p, sizeof bits);
+    bits += 1;
+    memcpy(&next, &bits, sizeof next);
+    return next - p;
+}
+
+/* the digits of q = rint(|x| 10^d) as '<int>.<d digits>' (scale = 10^d); a constant scale lets
+   the compiler turn the division into a multiplication */
+static inline int put_scaled(char *dst, uint64_t u, uint64_t scale, int d) {
+    int n = put_uint(dst, u / scale);
+    dst[n++] = '.';
+    put_fixed_width(dst + n, u % scale, d);
+    return n + d;
+}
+
+/* '%.<d>f' % x at dst (nothing for NaN); returns the bytes written */
+static inline int put_fixed(char *dst, double x, int d, int exact) {
+    if (x != x)
+        return 0;
+    double a = fabs(x);
+    double p = a * P10[d];
+    if (!exact && p < 4503599627370496.0) { /* 2^52: adding and taking 2^52 rounds to an integer, half to even */
+        const double big = 4503599627370496.0;
+        double q = (p + big) - big;
+        double r = fabs(p - q);
+        if (fabs(r - 0.5) > spacing_up(p)) {
+            uint64_t u = (uint64_t)q;
+            int n = 0;
+            if (signbit(x))
+                dst[n++] = '-';
+            switch (d) {
+            case 0: return n + put_uint(dst + n, u);
+            case 6: return n + put_scaled(dst + n, u, 1000000u, 6);
+            case 7: return n + put_scaled(dst + n, u, 10000000u, 7);
+            case 8: return n + put_scaled(dst + n, u, 100000000u, 8);
+            case 9: return n + put_scaled(dst + n, u, 1000000000u, 9);
+            default: return n + put_scaled(dst + n, u, (uint64_t)P10[d], d);
+            }
+        }
+    }
+    return snprintf(dst, MAX_VALUE_BYTES, "%.*f", d, x);
+}
+
+static inline int put_int(char *dst, int64_t v) {
+    if (v < 0) {
+        dst[0] = '-';
+        return 1 + put_uint(dst + 1, (uint64_t)0 - (uint64_t)v);
+    }
+    return put_uint(dst, (uint64_t)v);
+}
+
+static PyObject *format_rows(PyObject *Py_UNUSED(self), PyObject *args, PyObject *kwargs) {
+    static char *kwlist[] = {"out", "columns", "decimals", "tail", "start", "stop", "sep", "end", "exact", NULL};
+    Py_buffer out;
+    PyObject *columns, *decimals;
+    Py_buffer tail;
+    Py_ssize_t start, stop;
+    int sep = ',', end = '\n', exact = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "w*OOy*nn|CCp", kwlist, &out, &columns, &decimals, &tail,
+                                     &start, &stop, &sep, &end, &exact))
+        return NULL;
+    PyObject *result = NULL;
+    Py_buffer views[MAX_COLUMNS];
+    int kinds[MAX_COLUMNS]; /* decimals >= 0: float64; -1: int64 */
+    Py_ssize_t strides[MAX_COLUMNS];
+    int nviews = 0;
+    Py_ssize_t ncol = 0;
+    if (!PyTuple_Check(columns) || !PyTuple_Check(decimals) || PyTuple_GET_SIZE(columns) != PyTuple_GET_SIZE(decimals)) {
+        PyErr_SetString(PyExc_TypeError, "format_rows: columns and decimals must be tuples of one length");
+        goto done;
+    }
+    ncol = PyTuple_GET_SIZE(columns);
+    if (ncol < 1 || ncol > MAX_COLUMNS) {
+        PyErr_Format(PyExc_ValueError, "format_rows: 1..%d columns, got %zd", MAX_COLUMNS, ncol);
+        goto done;
+    }
+    if (sep < 1 || sep > 127 || end < 1 || end > 127) {
+        PyErr_SetString(PyExc_ValueError, "format_rows: sep and end must be ASCII characters");
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < ncol; i++) {
+        long dec = PyLong_AsLong(PyTuple_GET_ITEM(decimals, i));
+        if (dec == -1 && PyErr_Occurred())
+            goto done;
+        if (dec > MAX_DECIMALS) {
+            PyErr_Format(PyExc_ValueError, "format_rows: decimals must be at most %d, got %ld", MAX_DECIMALS, dec);
+            goto done;
+        }
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(columns, i), &views[i], PyBUF_STRIDES | PyBUF_FORMAT) < 0)
+            goto done;
+        nviews++;
+        const char *f = views[i].format ? views[i].format : "B";
+        if (*f == '<' || *f == '=' || *f == '@')
+            f++;
+        int is_float = (f[0] == 'd' && f[1] == 0 && views[i].itemsize == 8);
+        int is_int = ((f[0] == 'q' || f[0] == 'l') && f[1] == 0 && views[i].itemsize == 8);
+        if (dec >= 0 ? !is_float : !is_int) {
+            PyErr_Format(PyExc_TypeError, "format_rows: column %zd must be %s", i, dec >= 0 ? "float64" : "int64");
+            goto done;
+        }
+        if (views[i].ndim != 1) {
+            PyErr_Format(PyExc_ValueError, "format_rows: column %zd must be 1-D", i);
+            goto done;
+        }
+        if (views[i].shape[0] < stop) {
+            PyErr_Format(PyExc_ValueError, "format_rows: column %zd has %zd rows, stop is %zd", i, views[i].shape[0], stop);
+            goto done;
+        }
+        strides[i] = views[i].strides[0];
+        kinds[i] = (int)(dec >= 0 ? dec : -1);
+    }
+    if (start < 0 || stop < start) {
+        PyErr_SetString(PyExc_ValueError, "format_rows: needs 0 <= start <= stop");
+        goto done;
+    }
+    {
+        const Py_ssize_t row_bound = ncol * (MAX_VALUE_BYTES + 1) + tail.len + 2;
+        char *buf = (char *)out.buf;
+        const Py_ssize_t cap = out.len;
+        const char *tail_bytes = (const char *)tail.buf;
+        const Py_ssize_t tail_len = tail.len;
+        Py_ssize_t pos = 0, row = start;
+        Py_BEGIN_ALLOW_THREADS
+        for (; row < stop && cap - pos >= row_bound; row++) {
+            for (Py_ssize_t c = 0; c < ncol; c++) {
+                const char *at = (const char *)views[c].buf + row * strides[c];
+                if (kinds[c] >= 0)
+                    pos += put_fixed(buf + pos, *(const double *)at, kinds[c], exact);
+                else
+                    pos += put_int(buf + pos, *(const int64_t *)at);
+                buf[pos++] = (char)(c + 1 < ncol || tail_len ? sep : end);
+            }
+            if (tail_len) {
+                memcpy(buf + pos, tail_bytes, (size_t)tail_len);
+                pos += tail_len;
+                buf[pos++] = (char)end;
+            }
+        }
+        Py_END_ALLOW_THREADS
+        result = Py_BuildValue("nn", row, pos);
+    }
+done:
+    for (int i = 0; i < nviews; i++)
+        PyBuffer_Release(&views[i]);
+    PyBuffer_Release(&out);
+    PyBuffer_Release(&tail);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"format_rows", (PyCFunction)(void (*)(void))format_rows, METH_VARARGS | METH_KEYWORDS,
+     "format_rows(out, columns, decimals, tail, start, stop, sep=',', end='\\n', exact=False) -> (next_row, used)\n\n"
+     "Rows [start, stop) of the columns as text into the writable buffer out: float64 columns as\n"
+     "'%.<d>f' % x (NaN empty), int64 columns (decimals < 0) as str(v), then tail; stops early when out\n"
+     "has no room for another row.  exact=True writes every float through snprintf (the reference)."},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastfmt",
+                                    "Compiled CSV row formatting (optional; finplan.program.fixedfmt is the reference).",
+                                    -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__fastfmt(void) {
+    init_pairs();
+    PyObject *m = PyModule_Create(&module);
+    if (m && PyModule_AddIntConstant(m, "MAX_VALUE_BYTES", MAX_VALUE_BYTES) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

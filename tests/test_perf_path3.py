@@ -1,0 +1,195 @@
+"""Issue 12, third pass: the compiled CSV formatter (finplan._fastfmt) and the overlapped writer.
+
+The compiled formatter must write the bytes of the numpy formatter (finplan.program.fixedfmt, the
+reference, itself byte for byte Python's ``'%.<d>f' % x``) for every value, including the ones it
+hands to the C library (rounding ties, |x| 10**d >= 2**52, infinities) and NaN.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+
+import numpy as np
+import pytest
+
+from finplan.program import fixedfmt
+from finplan.program.fixedfmt import HAVE_COMPILED, compiled_rows, fixed_column, int_block, join_rows
+
+needs_c = pytest.mark.skipif(not HAVE_COMPILED, reason="finplan._fastfmt was not built (no C compiler)")
+
+
+def _python_rows(columns, tail=""):
+    """Row text by Python's own % operator: the definition of the bytes."""
+    n = len(columns[0][0])
+    lines = []
+    for i in range(n):
+        fields = []
+        for v, d in columns:
+            x = v[i]
+            fields.append(str(int(x)) if d is None else ("" if x != x else f"%.{d}f" % float(x)))
+        if tail:
+            fields.append(tail)
+        lines.append(",".join(fields) + "\n")
+    return "".join(lines).encode("ascii")
+
+
+def _numpy_rows(columns, tail=""):
+    blocks = [int_block(v) if d is None else fixed_column(v, d) for v, d in columns]
+    if tail:
+        blocks.append(fixedfmt.const_block(tail, len(columns[0][0])))
+    return join_rows(blocks, sep=",", end="\n")
+
+
+def _hard_values(rng, n):
+    """Ties of every kind, values at 2**52 / 10**d, signed zeros, huge and tiny values, NaN and infinities."""
+    x = np.concatenate([
+        rng.normal(0, 10, n), rng.uniform(-1, 1, n) * 10.0 ** rng.integers(-12, 16, n),
+        np.arange(-2000, 2000) / 8.0,                    # exact binary ties at 1, 2, 3 decimals
+        (np.arange(-500, 500) + 0.5) * 1e-6,             # near-ties at 6 decimals
+        [0.0, -0.0, -1e-9, 1e-9, 0.0000005, -0.0000005, 0.0000015, 2.5e-7, 4503599627.370496,
+         4503599627.3704967, 2.0 ** 52 / 1e6, -(2.0 ** 52) / 1e6, 9.9999995, 1e15, 1e22, 1.7e308, -1.7e308,
+         5e-324, np.nan, -np.nan, np.inf, -np.inf, 123456789.1234565, 0.1 + 0.2],
+    ])
+    return x
+
+
+@needs_c
+@pytest.mark.parametrize("decimals", [0, 1, 2, 3, 6, 7, 9, 12, 15])
+def test_compiled_rows_equal_python_formatting(decimals):
+    rng = np.random.default_rng(decimals)
+    x = _hard_values(rng, 3000)
+    seg = rng.integers(-(2 ** 63), 2 ** 63 - 1, len(x), dtype=np.int64, endpoint=True)
+    seg[:3] = [np.iinfo(np.int64).min, np.iinfo(np.int64).max, 0]
+    cols = [(x, decimals), (x[::-1].copy(), 6), (seg, None)]
+    want = _python_rows(cols, "4.000000,gaussian")
+    for threads in (1, 2):
+        got = b"".join(compiled_rows(cols, "4.000000,gaussian", threads=threads, chunk_bytes=64 * 1024))
+        assert got == want
+
+
+@needs_c
+def test_compiled_rows_equal_numpy_reference_on_finite_columns():
+    rng = np.random.default_rng(7)
+    n = 50_000
+    cols = [(np.cumsum(rng.uniform(0, 0.01, n)), 8), (rng.normal(0, 300, n), 6), (rng.uniform(-1, 1, n), 6),
+            (rng.integers(0, 5000, n), None)]
+    want = _numpy_rows(cols, "4.000000")
+    assert b"".join(compiled_rows(cols, "4.000000")) == want
+    assert b"".join(compiled_rows(cols, "4.000000", threads=1)) == want
+
+
+@needs_c
+def test_snprintf_reference_path_equals_the_fast_path():
+    """``exact=True`` writes every value through the C library: the same bytes as the integer fast path."""
+    from finplan._fastfmt import format_rows
+
+    rng = np.random.default_rng(3)
+    x = _hard_values(rng, 5000)
+    out = []
+    for exact in (False, True):
+        buf = bytearray(1 << 16)
+        parts, row = [], 0
+        while row < len(x):
+            row, used = format_rows(buf, (x, x), (6, 9), b"", row, len(x), exact=exact)
+            parts.append(bytes(buf[:used]))
+        out.append(b"".join(parts))
+    assert out[0] == out[1]
+
+
+@needs_c
+def test_strided_columns_and_stops_at_a_full_buffer():
+    """Columns may be strided views (a point array's x); a small buffer makes the call stop early and go on."""
+    from finplan._fastfmt import format_rows
+
+    pts = np.random.default_rng(1).normal(0, 100, (1000, 3))
+    from finplan._fastfmt import MAX_VALUE_BYTES
+
+    buf = bytearray(MAX_VALUE_BYTES)  # less than one row's worst case bound: no row fits
+    assert format_rows(buf, (pts[:, 0],), (6,), b"", 0, 1000) == (0, 0)
+    buf = bytearray(20000)
+    row, used = format_rows(buf, (pts[:, 0], pts[:, 2]), (6, 6), b"", 0, 1000)
+    assert 0 < row < 1000
+    assert bytes(buf[:used]) == _python_rows([(pts[:row, 0], 6), (pts[:row, 2], 6)])
+
+
+@needs_c
+def test_format_rows_refuses_wrong_columns():
+    from finplan._fastfmt import format_rows
+
+    buf = bytearray(1 << 16)
+    with pytest.raises(TypeError):
+        format_rows(buf, (np.arange(3, dtype=np.int32),), (-1,), b"", 0, 3)
+    with pytest.raises(TypeError):
+        format_rows(buf, (np.arange(3.0),), (-1,), b"", 0, 3)  # a float column given as an integer one
+    with pytest.raises(ValueError):
+        format_rows(buf, (np.arange(3.0),), (6,), b"", 0, 4)  # past the column's end
+    with pytest.raises(ValueError):
+        format_rows(buf, (np.arange(3.0),), (23,), b"", 0, 3)
+    with pytest.raises(ValueError):
+        format_rows(buf, (np.zeros((3, 2)),), (6,), b"", 0, 3)
+
+
+def test_trajectory_csv_compiled_equals_numpy(tmp_path):
+    """The order-5 die's CSV: the compiled path (where built) and the numpy path give the same bytes."""
+    from finplan.planning import plan
+    from finplan.program.poses import csv_chunks, write_csv
+    from finplan.recipe import load_recipe
+
+    root = os.path.join(os.path.dirname(__file__), "..", "recipes")
+    tr = plan(load_recipe(os.path.join(root, "die-hilbert5.yaml"))).trajectory
+    want = b"".join(csv_chunks(tr, compiled=False))
+    assert b"".join(csv_chunks(tr)) == want
+    out = tmp_path / "t.csv"
+    write_csv(tr, out)
+    assert out.read_bytes() == want
+    buf = io.StringIO()
+    write_csv(tr, buf)
+    assert buf.getvalue().encode("ascii") == want
+
+
+def test_write_chunks_keeps_order_and_raises_the_write_error():
+    from finplan.fileio import write_chunks
+
+    sink = io.BytesIO()
+    write_chunks(sink, (bytes([65 + k % 26]) * (1000 + k) for k in range(200)))
+    assert sink.getvalue() == b"".join(bytes([65 + k % 26]) * (1000 + k) for k in range(200))
+
+    class Full(io.RawIOBase):
+        def writable(self):
+            return True
+
+        def write(self, b):
+            raise OSError(28, "No space left on device")
+
+    made = []
+
+    def chunks():
+        for k in range(100):
+            made.append(k)
+            yield b"x" * 10
+
+    with pytest.raises(OSError, match="No space"):
+        write_chunks(Full(), chunks())
+    assert len(made) <= 3  # the maker stops at the first failed write (one chunk ahead at most)
+
+
+def test_keep_freed_memory_switches_numpy_huge_pages_off_unless_the_user_chose(tmp_path):
+    """In a fresh process: off after the call; left alone when NUMPY_MADVISE_HUGEPAGE is set."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np\n"
+            "from finplan.trajectory.heap import keep_freed_memory, _small_pages\n"
+            "from numpy._core.multiarray import _set_madvise_hugepage as sw\n"
+            "keep_freed_memory()\n"
+            "print(sw(True))\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    if sys.platform.startswith("linux"):
+        assert out.stdout.strip() == "False"  # the previous setting: switched off
+    env["NUMPY_MADVISE_HUGEPAGE"] = "1"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "True"
