@@ -193,3 +193,42 @@ def test_keep_freed_memory_switches_numpy_huge_pages_off_unless_the_user_chose(t
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "True"
+
+
+def test_start_writeback_only_for_regular_files(tmp_path):
+    import sys
+
+    from finplan.fileio import start_writeback
+
+    assert start_writeback(io.BytesIO()) is None
+    r, w = os.pipe()
+    try:
+        with os.fdopen(w, "wb", closefd=False) as fh:
+            assert start_writeback(fh) is None
+    finally:
+        os.close(r)
+        os.close(w)
+    with open(tmp_path / "f.bin", "wb") as fh:
+        call = start_writeback(fh)
+        if sys.platform.startswith("linux"):
+            assert callable(call)
+            fh.write(b"x" * 100_000)
+            fh.flush()
+            call()  # starts the write-out; the file's bytes are unchanged
+    assert (tmp_path / "f.bin").read_bytes() == b"x" * 100_000
+
+
+def test_writeback_file_is_transparent_to_pyarrow(tmp_path):
+    pa = pytest.importorskip("pyarrow")
+    pq = pytest.importorskip("pyarrow.parquet")
+    from finplan.fileio import WRITEBACK_BYTES, WritebackFile
+
+    n = WRITEBACK_BYTES // 4  # two columns of float64: more than one write-out started
+    table = pa.table({"a": np.arange(n, dtype=float), "b": np.sqrt(np.arange(n, dtype=float))})
+    ref = io.BytesIO()
+    pq.write_table(table, ref, compression="snappy", use_dictionary=False)
+    with open(tmp_path / "t.parquet", "wb") as fh:
+        wrapped = WritebackFile(fh)
+        pq.write_table(table, wrapped, compression="snappy", use_dictionary=False)
+        assert wrapped.name == fh.name  # everything else is the wrapped file's
+    assert (tmp_path / "t.parquet").read_bytes() == ref.getvalue()

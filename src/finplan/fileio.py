@@ -20,7 +20,7 @@ import stat
 import sys
 import tempfile
 from pathlib import Path
-from typing import IO, Iterable, Iterator
+from typing import IO, Any, Callable, Iterable, Iterator
 
 from .errors import FileInputError, FinplanError, OutputPathError, WriteError
 
@@ -366,17 +366,87 @@ def write_chunks(fh: IO, chunks: Iterable[bytes]) -> None:
     The writes run on one writer thread (a write's system call runs without the GIL, and so does the
     compiled CSV formatter that makes the chunks), at most one chunk ahead of the maker; an error of a
     write is raised here, at the next chunk, and one of the maker after the pending write has ended.
+    On a regular file the disk write of each chunk is started as it is written (:func:`start_writeback`),
+    so the fsync that ends an atomic write has little left to wait for.
     """
     from concurrent.futures import ThreadPoolExecutor
+
+    writeback = start_writeback(fh)
+
+    def put(chunk: bytes) -> None:
+        fh.write(chunk)
+        if writeback is not None:
+            fh.flush()
+            writeback()
 
     with ThreadPoolExecutor(1, thread_name_prefix="finplan-write") as pool:
         pending = None
         for chunk in chunks:
             if pending is not None:
                 pending.result()
-            pending = pool.submit(fh.write, chunk)
+            pending = pool.submit(put, chunk)
         if pending is not None:
             pending.result()
+
+
+#: sync_file_range(2)'s SYNC_FILE_RANGE_WRITE: start the write-out of dirty pages, do not wait for it
+_SYNC_FILE_RANGE_WRITE = 2
+
+
+def start_writeback(fh: IO) -> "Callable[[], None] | None":
+    """A call that starts writing ``fh``'s dirty pages to disk without waiting (Linux ``sync_file_range``),
+    or None (not a regular file, not Linux, no such call).
+
+    A large file fsynced only at its end waits for all of it there (0.06-0.15 s for the 153 MB
+    order-8 trajectory CSV on this machine); started chunk by chunk while the next chunk is being
+    made, the final fsync finds it written.  Durability is the fsync's, unchanged.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fd = fh.fileno()
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        import ctypes
+
+        call = ctypes.CDLL(None, use_errno=True).sync_file_range
+    except (AttributeError, OSError, ValueError):  # no descriptor, or a libc without the call
+        return None
+    call.argtypes = (ctypes.c_int, ctypes.c_longlong, ctypes.c_longlong, ctypes.c_uint)
+    call.restype = ctypes.c_int
+
+    def writeback() -> None:
+        call(fd, 0, 0, _SYNC_FILE_RANGE_WRITE)  # offset 0, length 0: the whole file; a failure only loses the head start
+
+    return writeback
+
+
+class WritebackFile:
+    """A binary file wrapper for writers that write through ``write`` (pyarrow's Parquet writer): every
+    :data:`WRITEBACK_BYTES` written, the disk write of what was written so far is started
+    (:func:`start_writeback`).  Everything else is the wrapped file's."""
+
+    def __init__(self, fh: IO) -> None:
+        self._fh = fh
+        self._writeback = start_writeback(fh)
+        self._since = 0
+
+    def write(self, data: Any) -> int:
+        n = self._fh.write(data)
+        if self._writeback is not None:
+            self._since += len(memoryview(data).cast("B"))
+            if self._since >= WRITEBACK_BYTES:
+                self._fh.flush()
+                self._writeback()
+                self._since = 0
+        return n
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._fh, name)
+
+
+#: bytes written between two starts of a write-out by :class:`WritebackFile`
+WRITEBACK_BYTES = 1 << 22
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 
 from ..errors import FileInputError
-from ..fileio import atomic_write, read_text, write_chunks
+from ..fileio import WritebackFile, atomic_write, read_text, write_chunks
 from ..jsonio import json_safe, json_text
 from ..tolerances import TOL
 
@@ -247,8 +247,8 @@ def write_parquet(tr: "Trajectory", path: "str | os.PathLike[str]") -> Path:
     """
     _, pq = _pyarrow()
     table = parquet_table(tr)
-    with atomic_write(path, "wb") as fh:
-        pq.write_table(table, fh, compression="snappy", use_dictionary=False)
+    with atomic_write(path, "wb") as fh:  # the disk write started as it goes (the final fsync has little left)
+        pq.write_table(table, WritebackFile(fh), compression="snappy", use_dictionary=False)
     return Path(path)
 
 
