@@ -22,7 +22,7 @@ from ..tolerances import TOL
 from . import metrics as M
 from .cell import CellRun, run_cell
 from .removal import RemovalMap, footprint_of, removal_along_path, removal_map, removal_samples
-from .roughness import PatchResult, process_patch
+from .roughness import PatchResult, patch_sample_s, process_patch
 from .spec import ProcessSpec
 
 #: summary.json keys of SPEC.md, in this order, then the extras
@@ -185,8 +185,10 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
     patch = None
     if roughness:
         center = rm.patch_center_mm or _patch_center(trajectory)
+        v_top = float(np.max(trajectory.feed_mm_s))  # at least the path speed of every step (interpolated)
         psamples = removal_samples(t, f, run.xy_mm, run.speed_mm_s, run.dir_xy, fp.diameter_mm, rm.spindle_rpm,
-                                   step_mm=max(min(fp.sigma_mm / 10.0, 0.1), rm.resolution_um / 1000.0))
+                                   step_mm=max(min(fp.sigma_mm / 10.0, 0.1), rm.resolution_um / 1000.0),
+                                   max_dt_s=patch_sample_s(rm, fp.diameter_mm, v_top))
         patch = process_patch(psamples, fp, rm, center, np.random.default_rng(s_patch))
         if rm.patch_center_mm is not None and patch.passes == 0:
             raise InputError(f"process.removal.patch_center_mm: the trajectory never passes over the roughness "

@@ -73,13 +73,19 @@ def footprint_of(tool: "ToolSpec") -> Footprint:
     return Footprint("gaussian", sigma, 3.0 * sigma, d)
 
 
+#: the longest a removal sample lasts [s] (unless the caller allows longer: the roughness patch's samples,
+#: see :func:`finplan.sim.roughness.patch_sample_s`)
+SAMPLE_MAX_S = 0.05
+
+
 def removal_samples(t_s: FloatArray, force_n: FloatArray, xy_mm: FloatArray, speed_mm_s: FloatArray,
-                    dir_xy: FloatArray, diameter_mm: float, spindle_rpm: float, step_mm: float) -> RemovalSamples:
-    """Group control steps so the tool moves at most ``step_mm`` per sample (and at most 0.05 s)."""
+                    dir_xy: FloatArray, diameter_mm: float, spindle_rpm: float, step_mm: float,
+                    max_dt_s: float = SAMPLE_MAX_S) -> RemovalSamples:
+    """Group control steps so the tool moves at most ``step_mm`` per sample (and lasts at most ``max_dt_s``)."""
     n = len(t_s)
     dt = float(t_s[1] - t_s[0]) if n > 1 else 1.0
     vmax = float(np.max(speed_mm_s)) if n else 0.0
-    m = int(max(1, min(math.floor(step_mm / max(vmax * dt, TOL.null_vector)), round(0.05 / dt))))
+    m = int(max(1, min(math.floor(step_mm / max(vmax * dt, TOL.null_vector)), round(max_dt_s / dt))))
     nb = n // m
     if nb == 0:
         nb, m = 1, n

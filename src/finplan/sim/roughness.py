@@ -414,6 +414,35 @@ class PatchResult:
     ra_y_um: float
 
 
+#: the Preston rate a sample of the patch may carry before its length is held to removal.SAMPLE_MAX_S: the
+#: fraction Kp k_pad v_rel dt of an asperity's excess over its contact level that one sample removes
+PATCH_SAMPLE_RATE = 0.001
+#: the longest a sample of the patch lasts [s], however small its rate (the force's time resolution)
+PATCH_SAMPLE_MAX_S = 0.25
+
+
+def patch_sample_s(removal, diameter_mm: float, v_max_mm_s: float) -> float:
+    """The longest a removal sample replayed on the roughness patch may last [s].
+
+    A sample removes the fraction ``rate = Kp k_pad v_rel dt`` of every asperity's excess over its contact
+    level (:func:`_pass_kernel`); a long sample is an explicit Euler step of that decay.  Where even a
+    sample of :data:`~finplan.sim.removal.SAMPLE_MAX_S` removes at most :data:`PATCH_SAMPLE_RATE` (a slow,
+    light process: seed 004's 0.5 mm/s with a 1000 rpm, 10 mm pad removes 1.3e-4 per 0.05 s), the sample
+    may last until it reaches that rate, at most :data:`PATCH_SAMPLE_MAX_S`: the Euler step's error is of the
+    order of rate^2 / 2, below 1e-6 of the excess, and the samples' number (the patch's cost) falls with it.
+    Everywhere else it is SAMPLE_MAX_S, as for the removal map.
+
+    removal : the RemovalSpec; diameter_mm : the tool's; v_max_mm_s : the highest path speed of the run.
+    """
+    from .removal import SAMPLE_MAX_S
+
+    v_spin = math.pi * diameter_mm * float(removal.spindle_rpm) / 60.0
+    per_s = float(removal.preston_mm2_n) * float(removal.pad_stiffness_n_mm3) * max(v_max_mm_s, v_spin)
+    if not per_s > 0.0:
+        return PATCH_SAMPLE_MAX_S
+    return min(max(SAMPLE_MAX_S, PATCH_SAMPLE_RATE / per_s), PATCH_SAMPLE_MAX_S)
+
+
 #: tool travel per replayed pass, as a fraction of the scratch radius (scratch_radius_mm): short enough that the
 #: contact level is refreshed before the truncation stalls at a stale level (results change by < 5 % below it)
 PASS_FRACTION = 0.125

@@ -1,0 +1,93 @@
+"""Issue 12, third pass on the simulated cell (numerical checks only, never wall time).
+
+- the roughness patch's samples of a slow, light process (seed 004) last up to 0.25 s instead of 0.05 s
+  (:func:`finplan.sim.roughness.patch_sample_s`): its Sa, Sq and Ra stay within 1e-4 (relative) of the
+  step-by-step replay (one sample per control step, the reference), and within 1e-4 of the figures the
+  0.05 s samples gave (recorded before this pass); every other shipped recipe keeps 0.05 s (the same bits);
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from finplan.sim import engine
+from finplan.sim.removal import SAMPLE_MAX_S
+from finplan.sim.roughness import PATCH_SAMPLE_MAX_S, PATCH_SAMPLE_RATE, patch_sample_s
+
+ROOT = Path(__file__).resolve().parent.parent
+PATCH_KEYS = ("sa_after_um", "sq_after_um", "ra_um", "ra_x_um", "ra_y_um")
+#: the patch's figures with the longer samples against the step-by-step replay and the 0.05 s samples
+PATCH_REL = 1e-4
+#: seed 004's patch figures with 0.05 s samples, recorded on the tree before this pass
+OLD_SEED004_PATCH = {
+    "sim-seed004-program.yaml process.duration_s=7": {
+        "sa_after_um": 0.048717359198020574, "sq_after_um": 0.06062527231687627, "ra_um": 0.04571407297091425,
+        "ra_x_um": 0.04388598365621615, "ra_y_um": 0.04571407297091425},
+    "sim-seed004-hfi.yaml": {
+        "sa_after_um": 0.04711179650478591, "sq_after_um": 0.0586287845862903, "ra_um": 0.04421216815868826,
+        "ra_x_um": 0.04241739883022998, "ra_y_um": 0.04421216815868826},
+}
+
+
+def _plan(key: str):
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+
+    name, *sets = key.split()
+    r = load_recipe(ROOT / "recipes" / name, sets)
+    return r, plan(r)
+
+
+def _simulate(r, p):
+    return engine.simulate(p.trajectory, r.process, r.tool, r.seed, bounds_mm=p.surface.bounds_mm)
+
+
+def _rel(a: float, b: float) -> float:
+    return abs(a - b) / max(abs(a), abs(b))
+
+
+def test_patch_sample_length_only_grows_for_slow_light_processes():
+    from finplan.recipe import load_recipe
+
+    for path in sorted((ROOT / "recipes").glob("sim-*.yaml")):
+        r = load_recipe(path)
+        p = patch_sample_s(r.process.removal, r.tool.diameter_mm, float(r.motion.feed_mm_s))
+        if path.name.startswith("sim-seed004"):
+            assert p == PATCH_SAMPLE_MAX_S, path.name
+        else:  # a sample of 0.05 s already removes more than PATCH_SAMPLE_RATE: as before
+            assert p == SAMPLE_MAX_S, path.name
+    # the bound itself: the length at which the rate reaches PATCH_SAMPLE_RATE, within [0.05, 0.25] s
+    r = load_recipe(ROOT / "recipes" / "sim-seed004-program.yaml")
+    rm = r.process.removal
+    v_spin = math.pi * r.tool.diameter_mm * rm.spindle_rpm / 60.0
+    per_s = rm.preston_mm2_n * rm.pad_stiffness_n_mm3 * v_spin
+    assert PATCH_SAMPLE_RATE / per_s > PATCH_SAMPLE_MAX_S  # seed 004: 0.38 s, held to 0.25 s
+    hot = dataclasses.replace(rm, preston_mm2_n=rm.preston_mm2_n * 4.0)  # 0.095 s: between the bounds
+    assert patch_sample_s(hot, r.tool.diameter_mm, 0.5) == pytest.approx(PATCH_SAMPLE_RATE / (4.0 * per_s))
+    assert SAMPLE_MAX_S < patch_sample_s(hot, r.tool.diameter_mm, 0.5) < PATCH_SAMPLE_MAX_S
+    still = dataclasses.replace(rm, spindle_rpm=0.0, preston_mm2_n=0.0)  # no removal at all: the longest
+    assert patch_sample_s(still, r.tool.diameter_mm, 0.5) == PATCH_SAMPLE_MAX_S
+
+
+@pytest.mark.parametrize("key", sorted(OLD_SEED004_PATCH))
+def test_longer_patch_samples_against_the_step_by_step_replay(key, monkeypatch):
+    r, p = _plan(key)
+    new = _simulate(r, p).summary
+    monkeypatch.setattr(engine, "patch_sample_s", lambda *a: 1.0 / r.process.rate_hz)  # a sample per step
+    ref = _simulate(r, p).summary
+    monkeypatch.setattr(engine, "patch_sample_s", lambda *a: SAMPLE_MAX_S)             # the samples before
+    old = _simulate(r, p).summary
+    for k in PATCH_KEYS:
+        assert _rel(new[k], ref[k]) <= PATCH_REL, k
+        assert _rel(old[k], ref[k]) <= PATCH_REL, k
+        assert _rel(new[k], OLD_SEED004_PATCH[key][k]) <= PATCH_REL, k
+        assert old[k] == OLD_SEED004_PATCH[key][k], k  # the 0.05 s samples are still the recorded bits
+    for k in new:  # everything but the patch's figures (and the wall time) is the same bits
+        if k not in PATCH_KEYS and k != "wall_s":
+            assert new[k] == old[k] or (math.isnan(new[k]) and math.isnan(old[k])), k
+    assert np.isfinite([new[k] for k in PATCH_KEYS]).all()
