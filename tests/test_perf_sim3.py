@@ -4,12 +4,14 @@
   (:func:`finplan.sim.roughness.patch_sample_s`): its Sa, Sq and Ra stay within 1e-4 (relative) of the
   step-by-step replay (one sample per control step, the reference), and within 1e-4 of the figures the
   0.05 s samples gave (recorded before this pass); every other shipped recipe keeps 0.05 s (the same bits);
+- the patch's passes replayed in two bands of rows by two threads give the heights of one thread, bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -91,3 +93,31 @@ def test_longer_patch_samples_against_the_step_by_step_replay(key, monkeypatch):
         if k not in PATCH_KEYS and k != "wall_s":
             assert new[k] == old[k] or (math.isnan(new[k]) and math.isnan(old[k])), k
     assert np.isfinite([new[k] for k in PATCH_KEYS]).all()
+
+
+@pytest.mark.parametrize("code", [0, 1])
+def test_patch_replayed_in_two_bands_of_rows_is_the_same_bits(code, monkeypatch):
+    """The roughness passes replayed by two threads (each a band of rows) give the heights of one thread."""
+    from finplan.sim import roughness as R
+    from finplan.sim.removal import Footprint, RemovalSamples
+    from finplan.sim.spec import RemovalSpec
+
+    rng = np.random.default_rng(8)
+    m = 900
+    x = np.linspace(-1.0, 1.0, m) + rng.normal(0.0, 0.01, m)
+    y = 0.1 * np.sin(np.linspace(0.0, 9.0, m))
+    d = np.column_stack([np.ones(m), np.zeros(m)])
+    s = RemovalSamples(np.column_stack([x, y]), rng.uniform(5.0, 15.0, m), np.full(m, 3000.0), np.full(m, 0.0005),
+                       d, np.full(m, 12.0))
+    fp = Footprint("gaussian", 0.4, 1.2, 1.6) if code == 0 else Footprint("flat", 0.4, 0.5, 1.0)
+    spec = RemovalSpec(patch_mm=0.6, resolution_um=10)
+    monkeypatch.setattr(R, "PATCH_THREAD_WORK", 10 ** 18)
+    assert len(R._row_bands(60, 10 ** 12)) == 1
+    one = R.process_patch(s, fp, spec, (0.0, 0.0), np.random.default_rng(4))
+    monkeypatch.setattr(R, "PATCH_THREAD_WORK", 0)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})  # two CPUs, whatever this machine has
+    assert R._row_bands(60, 1) == [(0, 30), (30, 60)]
+    two = R.process_patch(s, fp, spec, (0.0, 0.0), np.random.default_rng(4))
+    assert one.passes == two.passes > 3
+    assert np.array_equal(one.after_um, two.after_um) and not np.array_equal(one.after_um, one.before_um)
+    assert (one.sa_after_um, one.ra_um) == (two.sa_after_um, two.ra_um)

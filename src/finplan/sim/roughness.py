@@ -244,8 +244,10 @@ def _pass_kernel_ref(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0
 
 
 def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy0, res_mm,
-                 hc_tab, p_tab, mean_h, lut, inv_dp, gx, gy, slope, floor_rel):
-    """Replay samples on the patch: truncate asperities above the local contact level (Preston).
+                 hc_tab, p_tab, mean_h, lut, inv_dp, gx, gy, slope, floor_rel, row_lo, row_hi):
+    """Replay samples on rows row_lo..row_hi-1 of the patch: truncate asperities above the local contact
+    level (Preston).  The cells do not interact within a pass, so bands of rows may be replayed apart (by
+    threads, each with its own ``gx``, ``gy``): the same heights.
 
     The same arithmetic as :func:`_pass_kernel_ref` over the cells of each sample's footprint box only,
     the Gaussian split into its row and column factors (``gx`` (nx,), ``gy`` (ny,) scratch) and the
@@ -268,8 +270,8 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
         # Preston's depth [um] per um over the contact level for this sample: Kp k_pad v dt
         rate = kp * k_pad / 1000.0 * vs[s] * dts[s] * 1000.0
         # the footprint's box on the patch (one cell of margin: the exact test below decides)
-        i0 = max(int(math.floor((ys[s] - radius - cy0) / res_mm)) - 1, 0)
-        i1 = min(int(math.ceil((ys[s] + radius - cy0) / res_mm)) + 1, ny - 1)
+        i0 = max(int(math.floor((ys[s] - radius - cy0) / res_mm)) - 1, row_lo)
+        i1 = min(int(math.ceil((ys[s] + radius - cy0) / res_mm)) + 1, row_hi - 1)
         j0 = max(int(math.floor((xs[s] - radius - cx0) / res_mm)) - 1, 0)
         j1 = min(int(math.ceil((xs[s] + radius - cx0) / res_mm)) + 1, nx - 1)
         if i0 > i1 or j0 > j1:
@@ -506,7 +508,49 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
     p_ref = float(removal.scratch_ref_mpa)
     preston = float(removal.preston_mm2_n)
     span_um = removal.patch_mm * 1000.0 * math.sqrt(2.0)
-    fx_scratch, fy_scratch = np.zeros(h.shape[1]), np.zeros(h.shape[0])  # the Gaussian's factors
+    bands = _row_bands(n, len(passes) and int(sum(len(sel) for sel in passes)) * n * n)
+    scratch = [(np.zeros(n), np.zeros(n)) for _ in bands]  # the Gaussian's factors, one pair a band
+    pool = None
+    if len(bands) > 1 and not reference:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(len(bands) - 1, thread_name_prefix="finplan-patch")
+    try:
+        _replay(passes, h, samples, fp, removal, center_mm, rng, reference, bands, scratch, pool,
+                (cx0, cy0, res_mm, res_um, k_pad, p_ref, preston, span_um, travel, r_sc))
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    sa0, _ = sa_sq_um(h0)
+    sa1, sq1 = sa_sq_um(h)
+    rx, ry = ra_profiles_um(h)
+    return PatchResult(h0, h, (float(center_mm[0]), float(center_mm[1])), res_um, len(passes), sa0, sa1, sq1,
+                       max(rx, ry), rx, ry)
+
+
+#: cell visits of a patch's replay (samples x cells) from which it is shared among the CPUs this process may
+#: use (two bands of rows at most: the replay is a few milliseconds below this, not worth a thread)
+PATCH_THREAD_WORK = 5_000_000
+
+
+def _row_bands(n: int, work: int) -> list[tuple[int, int]]:
+    """The bands of rows [lo, hi) the patch's n rows are replayed in (one, or two when ``work`` cell visits
+    are worth a second thread and this process may run on two CPUs)."""
+    import os
+
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
+        cpus = os.cpu_count() or 1
+    if cpus < 2 or work < PATCH_THREAD_WORK or n < 16:
+        return [(0, n)]
+    return [(0, n // 2), (n // 2, n)]
+
+
+def _replay(passes, h, samples, fp, removal, center_mm, rng, reference, bands, scratch, pool, consts) -> None:
+    """:func:`process_patch`'s passes: each pass's bearing table, its samples replayed (in ``bands`` of rows,
+    the first in this thread and the others in ``pool``), then its scratches."""
+    cx0, cy0, res_mm, res_um, k_pad, p_ref, preston, span_um, travel, r_sc = consts
     for sel in passes:
         hc_tab, p_tab = _bearing_table(h, k_pad)
         slope = level_slopes(hc_tab, p_tab)
@@ -518,7 +562,13 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
         if reference:
             _pass_kernel_ref(*args, slope)
         else:
-            _pass_kernel(*args, *level_lut(p_tab), fx_scratch, fy_scratch, slope, TOL.level_floor_rel)
+            lut, inv_dp = level_lut(p_tab)
+            futures = [pool.submit(_pass_kernel, *args, lut, inv_dp, gx, gy, slope, TOL.level_floor_rel, lo, hi)
+                       for (lo, hi), (gx, gy) in zip(bands[1:], scratch[1:])]
+            (lo, hi), (gx, gy) = bands[0], scratch[0]
+            _pass_kernel(*args, lut, inv_dp, gx, gy, slope, TOL.level_floor_rel, lo, hi)
+            for fut in futures:
+                fut.result()
         # abrasive scratches of this pass: scratch_per_mm per mm of width per traversal of the scratching zone,
         # each cut by a grit at a sample of the pass drawn at random, along that sample's travel direction
         ell = float(travel[sel].sum())
@@ -533,8 +583,3 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
                             float(removal.scratch_exponent), float(removal.scratch_width_um), res_um, fp.code,
                             fp.sigma_mm,
                             fp.radius_mm, hc_tab, p_tab, mean_h, k_pad, 0.1, slope)
-    sa0, _ = sa_sq_um(h0)
-    sa1, sq1 = sa_sq_um(h)
-    rx, ry = ra_profiles_um(h)
-    return PatchResult(h0, h, (float(center_mm[0]), float(center_mm[1])), res_um, len(passes), sa0, sa1, sq1,
-                       max(rx, ry), rx, ry)
