@@ -232,3 +232,59 @@ def test_writeback_file_is_transparent_to_pyarrow(tmp_path):
         pq.write_table(table, wrapped, compression="snappy", use_dictionary=False)
         assert wrapped.name == fh.name  # everything else is the wrapped file's
     assert (tmp_path / "t.parquet").read_bytes() == ref.getvalue()
+
+
+def _random_program(rng, n_lines):
+    """G-code-like text with every kind of number the word pattern meets: signs, dots, long digit runs."""
+    pieces = []
+    alphabet = np.array(list(b"XYZABCFGMNIJKR"))
+    for _ in range(n_lines):
+        words = []
+        for _ in range(int(rng.integers(0, 7))):
+            letter = chr(int(rng.choice(alphabet)))
+            sign = ["", "+", "-"][int(rng.integers(0, 3))]
+            kind = int(rng.integers(0, 8))
+            d1 = "".join(rng.choice(list("0123456789"), int(rng.integers(0, 22))))
+            d2 = "".join(rng.choice(list("0123456789"), int(rng.integers(0, 22))))
+            num = {0: d1, 1: d1 + "." + d2, 2: "." + d2, 3: d1 + ".", 4: ".", 5: "", 6: d1[:6] + "." + d2[:6],
+                   7: d1[:3]}[kind]
+            words.append(letter + sign + num + [" ", "", "\t", "?"][int(rng.integers(0, 4))])
+        pieces.append("".join(words))
+    return ("\n".join(pieces) + ["", "\n"][int(rng.integers(0, 2))]).encode("ascii")
+
+
+@needs_c
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_gcode_number_reader_equals_the_array_reader(seed, monkeypatch):
+    """finplan._fastfmt.scan_numbers gives the words of the numpy tokeniser bit for bit (values, signed
+    zeros, positions, ends, found or not), with and without ``every``, on chunked text."""
+    from finplan.program import gcode_read
+
+    rng = np.random.default_rng(seed)
+    b = np.frombuffer(_random_program(rng, 3000), np.uint8)
+    monkeypatch.setattr(gcode_read, "_CHUNK_BYTES", 4096)  # many chunks, lines split at chunk ends
+    for every in (False, True):
+        got = gcode_read.scan_words(b, b"XYZABCFIJKR", every)
+        with monkeypatch.context() as m:
+            m.setattr(gcode_read, "_scan_numbers", None)
+            want = gcode_read.scan_words(b, b"XYZABCFIJKR", every)
+        for g, w in zip(got, want):
+            assert g.dtype == w.dtype and g.shape == w.shape
+            if g.dtype.kind == "f":
+                assert np.array_equal(g, w, equal_nan=True)
+                assert np.array_equal(np.signbit(g), np.signbit(w))
+            else:
+                assert np.array_equal(g, w)
+
+
+@needs_c
+def test_compiled_reader_refuses_positions_outside_the_text():
+    from finplan._fastfmt import scan_numbers
+
+    text = b"X1 Y2"
+    pos = np.array([0, 9], np.int64)
+    out = (np.empty(2), np.empty(2, np.int64), np.empty(2, np.uint8), np.empty(2, np.uint8))
+    with pytest.raises(ValueError, match="outside"):
+        scan_numbers(text, pos, *out)
+    with pytest.raises(ValueError, match="one length"):
+        scan_numbers(text, pos[:1], *out)

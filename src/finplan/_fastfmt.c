@@ -236,12 +236,103 @@ done:
     return result;
 }
 
+/* ---- G-code words: the number after each letter (finplan.program.gcode_read._scan_chunk's fast path) ---- */
+
+#define FAST_DIGITS 15
+
+static PyObject *scan_numbers(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer text, pos, value, stop, ok, slow;
+    if (!PyArg_ParseTuple(args, "y*y*w*w*w*w*", &text, &pos, &value, &stop, &ok, &slow))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = pos.len / 8;
+    if (pos.len % 8 || value.len != n * 8 || stop.len != n * 8 || ok.len != n || slow.len != n) {
+        PyErr_SetString(PyExc_ValueError, "scan_numbers: pos, value, stop (8 bytes each), ok and slow (1 byte) "
+                                          "must have one length");
+        goto done;
+    }
+    {
+        const unsigned char *b = (const unsigned char *)text.buf;
+        const Py_ssize_t len = text.len;
+        const int64_t *at = (const int64_t *)pos.buf;
+        double *val = (double *)value.buf;
+        int64_t *end = (int64_t *)stop.buf;
+        unsigned char *good = (unsigned char *)ok.buf, *hard = (unsigned char *)slow.buf;
+        Py_ssize_t bad = 0;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            if (at[i] < 0 || at[i] >= len) {
+                bad = i + 1;
+                break;
+            }
+        }
+        if (bad) {
+            PyErr_Format(PyExc_ValueError, "scan_numbers: position %zd is outside the text", bad - 1);
+            goto done;
+        }
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < n; i++) {
+            Py_ssize_t j = (Py_ssize_t)at[i] + 1;
+            int negative = 0;
+            if (j < len && (b[j] == '+' || b[j] == '-')) {
+                negative = b[j] == '-';
+                j++;
+            }
+            const Py_ssize_t start = j;
+            uint64_t m = 0;
+            int d1 = 0, d2 = 0, dot = 0;
+            while (j < len && b[j] >= '0' && b[j] <= '9') {
+                if (d1 < FAST_DIGITS + 1)
+                    m = m * 10 + (uint64_t)(b[j] - '0');
+                d1++;
+                j++;
+            }
+            if (j < len && b[j] == '.') {
+                dot = 1;
+                j++;
+                while (j < len && b[j] >= '0' && b[j] <= '9') {
+                    if (d1 + d2 < FAST_DIGITS + 1)
+                        m = m * 10 + (uint64_t)(b[j] - '0');
+                    d2++;
+                    j++;
+                }
+            }
+            const int number = d1 > 0 || d2 > 0;
+            good[i] = (unsigned char)number;
+            end[i] = (int64_t)(start + d1 + dot + d2);
+            if (number && d1 + d2 > FAST_DIGITS) { /* read by Python's float, as the numpy path does */
+                hard[i] = 1;
+                val[i] = 0.0;
+                continue;
+            }
+            hard[i] = 0;
+            double v = (double)m / P10[number ? d2 : 0]; /* m < 10^15 < 2^53: exact; one rounded division */
+            val[i] = negative ? -v : v;
+        }
+        Py_END_ALLOW_THREADS
+        result = Py_None;
+        Py_INCREF(result);
+    }
+done:
+    PyBuffer_Release(&text);
+    PyBuffer_Release(&pos);
+    PyBuffer_Release(&value);
+    PyBuffer_Release(&stop);
+    PyBuffer_Release(&ok);
+    PyBuffer_Release(&slow);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"format_rows", (PyCFunction)(void (*)(void))format_rows, METH_VARARGS | METH_KEYWORDS,
      "format_rows(out, columns, decimals, tail, start, stop, sep=',', end='\\n', exact=False) -> (next_row, used)\n\n"
      "Rows [start, stop) of the columns as text into the writable buffer out: float64 columns as\n"
      "'%.<d>f' % x (NaN empty), int64 columns (decimals < 0) as str(v), then tail; stops early when out\n"
      "has no room for another row.  exact=True writes every float through snprintf (the reference)."},
+    {"scan_numbers", scan_numbers, METH_VARARGS,
+     "scan_numbers(text, pos, value, stop, ok, slow) -> None\n\n"
+     "For each letter at byte pos[i] (int64) of the ASCII text: the value of the number after it\n"
+     "([+-]?(digits[.digits] or .digits): float64 value[i] = m / 10**k), the byte after it (int64 stop[i])\n"
+     "and whether there is one (ok[i]); slow[i] = 1 where it has more than 15 digits (then read by Python)."},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastfmt",

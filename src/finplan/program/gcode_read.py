@@ -757,18 +757,38 @@ _NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)")
 #: bytes of program text scanned per chunk (whole lines; the temporaries stay in the cache)
 _CHUNK_BYTES = 1 << 18
 
+try:  # the optional compiled reader of the numbers (setup.py builds it where a C compiler is found)
+    from .._fastfmt import scan_numbers as _scan_numbers
+except ImportError:  # pragma: no cover - installed without a C compiler: the array operations below
+    _scan_numbers = None
+
 
 def _scan_chunk(b: np.ndarray, letters: bytes) -> tuple[IntArray, FloatArray, IntArray, BoolArray]:
     """Every letter of ``letters`` in the uint8 ASCII text ``b``: its byte position, the value of the
     number after it, the byte after that number, and whether a number follows it at all.
 
-    The number is the longest ``[+-]?(\\d+\\.?\\d*|\\.\\d+)`` after the letter, found by array
-    operations on the bytes after each letter; one of more than :data:`_FAST_DIGITS` digits is
-    read by Python's ``float``.
+    The number is the longest ``[+-]?(\\d+\\.?\\d*|\\.\\d+)`` after the letter, read by the compiled
+    reader (``finplan._fastfmt.scan_numbers``) where it was built, else found by array operations on
+    the bytes after each letter (the reference: the same values bit for bit, as ``m / 10**k`` from the
+    same digits); one of more than :data:`_FAST_DIGITS` digits is read by Python's ``float``.
     """
     lut = np.zeros(256, bool)
     lut[np.frombuffer(letters, np.uint8)] = True
     pos = np.flatnonzero(lut[b])
+    if _scan_numbers is not None:  # the compiled reader of the same numbers (same values, bit for bit)
+        value = np.empty(len(pos))
+        stop = np.empty(len(pos), np.int64)
+        ok = np.empty(len(pos), bool)
+        slow_mark = np.empty(len(pos), np.uint8)
+        _scan_numbers(np.ascontiguousarray(b), pos.astype(np.int64, copy=False), value, stop, ok.view(np.uint8),
+                      slow_mark)
+        slow = np.flatnonzero(slow_mark)
+        if len(slow):
+            raw = b.tobytes()
+            for i in slow.tolist():
+                hit = _NUMBER.match(raw, int(pos[i]) + 1)
+                value[i] = float(hit.group()) if hit else math.nan
+        return pos, value, stop, ok
     pad = np.concatenate([b, np.zeros(_WINDOW + 1, np.uint8)])
     sign = (pad[pos + 1] == 43) | (pad[pos + 1] == 45)
     start = pos + 1 + sign
