@@ -121,3 +121,29 @@ def test_patch_replayed_in_two_bands_of_rows_is_the_same_bits(code, monkeypatch)
     assert one.passes == two.passes > 3
     assert np.array_equal(one.after_um, two.after_um) and not np.array_equal(one.after_um, one.before_um)
     assert (one.sa_after_um, one.ra_um) == (two.sa_after_um, two.ra_um)
+
+
+@pytest.mark.parametrize("n, block", [(2, 4096), (7, 3), (1001, 64), (9000, 4096), (8193, 4096)])
+def test_trace_formatted_by_two_threads_is_the_same_bytes(n, block, monkeypatch):
+    """format_columns with its second half of the rows formatted by a second thread: the bytes of one thread
+    and of numpy.savetxt, through block boundaries and the values left to Python's % (ties, |k| > 22)."""
+    import io
+
+    from finplan.sim import tracefmt
+
+    rng = np.random.default_rng(n)
+    special = np.array([0.0, -0.0, math.nan, math.inf, -math.inf, 1e-300, -5e-5, 1e22, 1e23, 123456789.5, 0.5,
+                        1.0000000005, 2.5e-7, 99999999.95, 1e-4, 9.9999999995e-5])
+    cols = [np.arange(n) * 0.002, rng.normal(0.0, 50.0, n), np.resize(special, n), rng.normal(0.0, 1.0, 2 * n)[::2],
+            np.round(rng.normal(0.0, 5.0, n), 3), np.full(n, 20.0)]
+    head = "a,b,c,d,e,f\n"
+    monkeypatch.setattr(tracefmt, "BLOCK_ROWS", block)
+    monkeypatch.setattr(tracefmt, "THREAD_VALUES", 10 ** 18)
+    one = bytes(tracefmt.format_columns(cols, 9, header=head))
+    monkeypatch.setattr(tracefmt, "THREAD_VALUES", 0)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    assert tracefmt._threads_for(1) == 2
+    two = bytes(tracefmt.format_columns(cols, 9, header=head))
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack(cols), fmt="%.9g", delimiter=",")
+    assert one == two == (head + buf.getvalue()).encode("ascii")

@@ -258,6 +258,47 @@ def format_rows(data: np.ndarray, precision: int = 9, delimiter: str = ",", newl
     return b"".join(parts).decode("ascii")
 
 
+#: values of a trace from which :func:`format_columns` formats its second half of the rows in a second thread
+#: (when this process may use two CPUs): about 10 ms of formatting
+THREAD_VALUES = 400_000
+
+
+def _threads_for(values: int) -> int:
+    """Threads :func:`format_columns` formats ``values`` values with (1 or 2)."""
+    import os
+
+    if values < THREAD_VALUES:
+        return 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
+        cpus = os.cpu_count() or 1
+    return 2 if cpus >= 2 else 1
+
+
+def _format_range(cols: "list[np.ndarray]", r0: int, r1: int, fmt: tuple[int, int, int], out: np.ndarray,
+                  pos: int) -> tuple[int, list[tuple[int, float]]]:
+    """Rows r0..r1-1 of the columns formatted into ``out`` from byte ``pos``, a block of :data:`BLOCK_ROWS`
+    rows at a time: (the byte after the last, [(byte position, value) of the values left to Python])."""
+    precision, delim, nl = fmt
+    m = len(cols)
+    blk = max(1, min(r1 - r0, BLOCK_ROWS))
+    block = np.empty((blk, m))
+    tie_idx = np.empty(blk * m, dtype=np.int64)
+    tie_pos = np.empty(blk * m, dtype=np.int64)
+    ties: list[tuple[int, float]] = []
+    for a in range(r0, r1, blk):
+        b_ = min(r1, a + blk)
+        b = block[:b_ - a]
+        for j, c in enumerate(cols):
+            b[:, j] = c[a:b_]
+        used, nt = _format_rows(b, b.view(np.uint64), precision, delim, nl, _PAIRS, out[pos:], tie_idx, tie_pos)
+        flat = b.ravel()
+        ties.extend((pos + int(tie_pos[q]), float(flat[tie_idx[q]])) for q in range(nt))
+        pos += used
+    return pos, ties
+
+
 #: rows formatted per call of the compiled pass by :func:`format_columns` (a reused (rows, m) block of the
 #: columns: no table of the whole trace is made)
 BLOCK_ROWS = 4096
@@ -267,7 +308,9 @@ def format_columns(columns: "list[np.ndarray]", precision: int = 9, header: str 
                    newline: str = "\n") -> "bytes | memoryview":
     """``header`` then one line per row of the columns, each value as ``%.<precision>g``: the bytes of
     :func:`format_rows` on ``numpy.column_stack(columns)``, without that table (the columns are copied a
-    block of :data:`BLOCK_ROWS` rows at a time into one reused block).
+    block of :data:`BLOCK_ROWS` rows at a time into one reused block).  A trace of :data:`THREAD_VALUES` values
+    or more has its second half of the rows formatted by a second thread where this process may use two
+    CPUs (the compiled pass releases the GIL): the same bytes.
 
     Parameters
     ----------
@@ -289,24 +332,23 @@ def format_columns(columns: "list[np.ndarray]", precision: int = 9, header: str 
     if n == 0 or m == 0 or not (HAVE_NUMBA and simple and 1 <= precision <= 9):
         table = np.column_stack(cols) if m else np.zeros((0, 0))
         return hb + format_rows(table, precision, delimiter, newline).encode("ascii")
-    blk = min(n, BLOCK_ROWS)
     out = np.empty(len(hb) + n * m * (MAX_BYTES + 1) + 32, dtype=np.uint8)  # touched as far as written
     out[:len(hb)] = np.frombuffer(hb, dtype=np.uint8)
-    block = np.empty((blk, m))
-    tie_idx = np.empty(blk * m, dtype=np.int64)
-    tie_pos = np.empty(blk * m, dtype=np.int64)
-    pos = len(hb)
-    ties: list[tuple[int, float]] = []
-    for r0 in range(0, n, blk):
-        r1 = min(n, r0 + blk)
-        b = block[:r1 - r0]
-        for j, c in enumerate(cols):
-            b[:, j] = c[r0:r1]
-        used, nt = _format_rows(b, b.view(np.uint64), precision, ord(delimiter), ord(newline), _PAIRS, out[pos:],
-                                tie_idx, tie_pos)
-        flat = b.ravel()
-        ties.extend((pos + int(tie_pos[q]), float(flat[tie_idx[q]])) for q in range(nt))
-        pos += used
+    fmt = (precision, ord(delimiter), ord(newline))
+    half = n // 2 if _threads_for(n * m) > 1 else n
+    if half < n:  # the second half of the rows by a second thread, into a buffer of its own
+        from concurrent.futures import ThreadPoolExecutor
+
+        out2 = np.empty((n - half) * m * (MAX_BYTES + 1) + 32, dtype=np.uint8)
+        with ThreadPoolExecutor(1, thread_name_prefix="finplan-trace") as pool:
+            second = pool.submit(_format_range, cols, half, n, fmt, out2, 0)
+            pos, ties = _format_range(cols, 0, half, fmt, out, len(hb))
+            used2, ties2 = second.result()
+        out[pos:pos + used2] = out2[:used2]
+        ties.extend((pos + p, v) for p, v in ties2)
+        pos += used2
+    else:
+        pos, ties = _format_range(cols, 0, n, fmt, out, len(hb))
     body = memoryview(out)[:pos]
     if not ties:
         return body
