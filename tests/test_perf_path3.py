@@ -288,3 +288,58 @@ def test_compiled_reader_refuses_positions_outside_the_text():
         scan_numbers(text, pos, *out)
     with pytest.raises(ValueError, match="one length"):
         scan_numbers(text, pos[:1], *out)
+
+
+@needs_c
+@pytest.mark.parametrize("decimals", [0, 1, 4, 5, 6, 9, 12, 15])
+def test_compiled_repr_style_equals_json_dumps_of_rounded_values(decimals):
+    """``style="repr"``: each value as ``repr(np.round(x, d) + 0.0)``, what json.dumps writes, exponent
+    forms below 1e-4 ("1.2e-05"), "0.0" for a rounded zero of either sign, as repr_column does."""
+    import json
+
+    rng = np.random.default_rng(100 + decimals)
+    x = _hard_values(rng, 3000)
+    x = np.concatenate([x, [1e-4, 9.9e-5, 1.2e-5, 5e-324, -4.9999e-5, 0.00015, 123.0, -0.0]])
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = x[np.isfinite(x) & (np.abs(x) * 10.0 ** decimals < 2.0 ** 51)]
+    cols = [(x, decimals), (x[::-1].copy(), decimals), (np.arange(len(x)), None)]
+    from finplan.program.fixedfmt import repr_ready
+
+    assert repr_ready(x, decimals)
+    want = "".join("[" + json.dumps(np.round(a, decimals) + 0.0) + "," + json.dumps(np.round(b, decimals) + 0.0)
+                   + f",{i}],"
+                   for i, (a, b) in enumerate(zip(x.tolist(), x[::-1].tolist()))).encode("ascii")
+    for threads in (1, 2):
+        got = b"".join(compiled_rows(cols, lead="[", end="],", style="repr", threads=threads, chunk_bytes=1 << 16))
+        assert got == want
+    if decimals >= 1:  # the numpy reference gives the same bytes
+        ref = join_rows([fixedfmt.repr_column(x, decimals), fixedfmt.repr_column(x[::-1].copy(), decimals),
+                         int_block(np.arange(len(x)))], sep=",", end="],")
+        assert b"".join(bytes([91]) + r + b"]," for r in ref.split(b"],")[:-1]) == want
+
+
+@needs_c
+def test_compiled_repr_style_refuses_values_it_cannot_write():
+    from finplan.program.fixedfmt import repr_ready
+
+    for bad in (np.nan, np.inf, 1e12):
+        x = np.array([1.0, bad])
+        assert not repr_ready(x, 6)
+        with pytest.raises(ValueError, match="row 1, column 0"):
+            b"".join(compiled_rows([(x, 6)], style="repr"))
+
+
+def test_trajectory_json_compiled_equals_numpy_and_json_dumps(tmp_path):
+    from finplan.jsonio import json_text
+    from finplan.planning import plan
+    from finplan.program.poses import json_chunks, json_data, write_json
+    from finplan.recipe import load_recipe
+
+    root = os.path.join(os.path.dirname(__file__), "..", "recipes")
+    for name in ("die-hilbert5.yaml", "violin-nurbs.yaml"):
+        tr = plan(load_recipe(os.path.join(root, name))).trajectory
+        want = json_text(json_data(tr), separators=(",", ":")).encode("ascii")
+        assert b"".join(json_chunks(tr)) == want
+        assert b"".join(json_chunks(tr, compiled=False)) == want
+    write_json(tr, tmp_path / "t.json")
+    assert (tmp_path / "t.json").read_bytes() == want

@@ -4,7 +4,7 @@
  * reference and the fallback where this module was not built).  One call formats rows
  * [start, stop) of a set of 1-D columns into a caller's buffer, with the GIL released:
  *
- *   format_rows(out, columns, decimals, tail, start, stop, sep, end) -> (next_row, used_bytes)
+ *   format_rows(out, columns, decimals, tail, start, stop, sep, end, lead, exact, style) -> (next_row, used_bytes)
  *
  * columns: 1-D float64 (format 'd') or int64 arrays (any stride), one value per row; decimals[i] >= 0 for a float
  * column, < 0 for an int64 one (written as str(v)).  tail: bytes appended to every row after the
@@ -130,6 +130,74 @@ static inline int put_fixed(char *dst, double x, int d, int exact) {
     return snprintf(dst, MAX_VALUE_BYTES, "%.*f", d, x);
 }
 
+static const uint64_t U10[20] = {1ull, 10ull, 100ull, 1000ull, 10000ull, 100000ull, 1000000ull, 10000000ull,
+                                 100000000ull, 1000000000ull, 10000000000ull, 100000000000ull, 1000000000000ull,
+                                 10000000000000ull, 100000000000000ull, 1000000000000000ull, 10000000000000000ull,
+                                 100000000000000000ull, 1000000000000000000ull, 10000000000000000000ull};
+
+/* repr(v) of v = numpy.round(x, d) + 0.0 (what json.dumps writes for it) at dst, or -1 where it needs Python
+ * (x not finite, or |x| 10^d >= 2^52).  numpy rounds as rint(x 10^d) / 10^d; while q = |rint(x 10^d)| < 2^52
+ * the double's spacing is below 10^-d, so repr's shortest round-trip text is q's digits with the point d
+ * places from the right, trailing zeros dropped (one kept: "3.0"), and below 1e-4 the same digits in
+ * exponent form ("1.2e-05"), as repr writes them. */
+static inline int put_repr(char *dst, double x, int d) {
+    double p = x * P10[d];
+    double a = fabs(p);
+    if (!(a < 4503599627370496.0))
+        return -1;
+    const double big = 4503599627370496.0;
+    uint64_t u = (uint64_t)((a + big) - big);
+    int n = 0;
+    if (u == 0) {
+        memcpy(dst, "0.0", 3);
+        return 3;
+    }
+    if (p < 0)
+        dst[n++] = '-';
+    char digits[24];
+    int nd = put_uint(digits, u);
+    if (d > 4 && u < U10[d - 4]) { /* below 1e-4: d.ddde-XX */
+        int keep = nd;
+        while (keep > 1 && digits[keep - 1] == '0')
+            keep--;
+        dst[n++] = digits[0];
+        if (keep > 1) {
+            dst[n++] = '.';
+            memcpy(dst + n, digits + 1, (size_t)(keep - 1));
+            n += keep - 1;
+        }
+        int e = d - (nd - 1); /* the value is digits x 10^-(d - nd + 1) */
+        dst[n++] = 'e';
+        dst[n++] = '-';
+        dst[n++] = (char)('0' + e / 10);
+        dst[n++] = (char)('0' + e % 10);
+        return n;
+    }
+    if (nd <= d) { /* 0.000ddd */
+        dst[n++] = '0';
+        dst[n++] = '.';
+        memset(dst + n, '0', (size_t)(d - nd));
+        n += d - nd;
+        int keep = nd;
+        while (keep > 1 && digits[keep - 1] == '0')
+            keep--;
+        memcpy(dst + n, digits, (size_t)keep);
+        return n + keep;
+    }
+    memcpy(dst + n, digits, (size_t)(nd - d)); /* the integer part */
+    n += nd - d;
+    dst[n++] = '.';
+    int keep = d;
+    while (keep > 1 && digits[nd - d + keep - 1] == '0')
+        keep--;
+    if (d == 0) {
+        dst[n++] = '0';
+        return n;
+    }
+    memcpy(dst + n, digits + nd - d, (size_t)keep);
+    return n + keep;
+}
+
 static inline int put_int(char *dst, int64_t v) {
     if (v < 0) {
         dst[0] = '-';
@@ -139,15 +207,22 @@ static inline int put_int(char *dst, int64_t v) {
 }
 
 static PyObject *format_rows(PyObject *Py_UNUSED(self), PyObject *args, PyObject *kwargs) {
-    static char *kwlist[] = {"out", "columns", "decimals", "tail", "start", "stop", "sep", "end", "exact", NULL};
+    static char *kwlist[] = {"out", "columns", "decimals", "tail", "start", "stop", "sep", "end", "lead", "exact",
+                             "style", NULL};
     Py_buffer out;
     PyObject *columns, *decimals;
     Py_buffer tail;
+    Py_buffer endb = {0}, leadb = {0};
     Py_ssize_t start, stop;
-    int sep = ',', end = '\n', exact = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "w*OOy*nn|CCp", kwlist, &out, &columns, &decimals, &tail,
-                                     &start, &stop, &sep, &end, &exact))
+    int sep = ',', exact = 0, style = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "w*OOy*nn|Cy*y*pi", kwlist, &out, &columns, &decimals, &tail,
+                                     &start, &stop, &sep, &endb, &leadb, &exact, &style))
         return NULL;
+    const char *end_bytes = endb.buf ? (const char *)endb.buf : "\n";
+    const Py_ssize_t end_len = endb.buf ? endb.len : 1;
+    const char *lead_bytes = leadb.buf ? (const char *)leadb.buf : "";
+    const Py_ssize_t lead_len = leadb.buf ? leadb.len : 0;
+    Py_ssize_t failed_row = -1, failed_col = -1;
     PyObject *result = NULL;
     Py_buffer views[MAX_COLUMNS];
     int kinds[MAX_COLUMNS]; /* decimals >= 0: float64; -1: int64 */
@@ -163,8 +238,12 @@ static PyObject *format_rows(PyObject *Py_UNUSED(self), PyObject *args, PyObject
         PyErr_Format(PyExc_ValueError, "format_rows: 1..%d columns, got %zd", MAX_COLUMNS, ncol);
         goto done;
     }
-    if (sep < 1 || sep > 127 || end < 1 || end > 127) {
-        PyErr_SetString(PyExc_ValueError, "format_rows: sep and end must be ASCII characters");
+    if (sep < 1 || sep > 127) {
+        PyErr_SetString(PyExc_ValueError, "format_rows: sep must be an ASCII character");
+        goto done;
+    }
+    if (style != 0 && style != 1) {
+        PyErr_SetString(PyExc_ValueError, "format_rows: style must be 0 (fixed) or 1 (repr of the rounded value)");
         goto done;
     }
     for (Py_ssize_t i = 0; i < ncol; i++) {
@@ -203,7 +282,7 @@ static PyObject *format_rows(PyObject *Py_UNUSED(self), PyObject *args, PyObject
         goto done;
     }
     {
-        const Py_ssize_t row_bound = ncol * (MAX_VALUE_BYTES + 1) + tail.len + 2;
+        const Py_ssize_t row_bound = ncol * (MAX_VALUE_BYTES + 1) + tail.len + 1 + lead_len + end_len;
         char *buf = (char *)out.buf;
         const Py_ssize_t cap = out.len;
         const char *tail_bytes = (const char *)tail.buf;
@@ -211,21 +290,44 @@ static PyObject *format_rows(PyObject *Py_UNUSED(self), PyObject *args, PyObject
         Py_ssize_t pos = 0, row = start;
         Py_BEGIN_ALLOW_THREADS
         for (; row < stop && cap - pos >= row_bound; row++) {
+            const Py_ssize_t row_pos = pos;
+            memcpy(buf + pos, lead_bytes, (size_t)lead_len);
+            pos += lead_len;
             for (Py_ssize_t c = 0; c < ncol; c++) {
                 const char *at = (const char *)views[c].buf + row * strides[c];
-                if (kinds[c] >= 0)
-                    pos += put_fixed(buf + pos, *(const double *)at, kinds[c], exact);
-                else
+                if (kinds[c] < 0)
                     pos += put_int(buf + pos, *(const int64_t *)at);
-                buf[pos++] = (char)(c + 1 < ncol || tail_len ? sep : end);
+                else if (style == 0)
+                    pos += put_fixed(buf + pos, *(const double *)at, kinds[c], exact);
+                else {
+                    int k = put_repr(buf + pos, *(const double *)at, kinds[c]);
+                    if (k < 0) {
+                        failed_row = row;
+                        failed_col = c;
+                        break;
+                    }
+                    pos += k;
+                }
+                if (c + 1 < ncol || tail_len)
+                    buf[pos++] = (char)sep;
+            }
+            if (failed_row >= 0) {
+                pos = row_pos;
+                break;
             }
             if (tail_len) {
                 memcpy(buf + pos, tail_bytes, (size_t)tail_len);
                 pos += tail_len;
-                buf[pos++] = (char)end;
             }
+            memcpy(buf + pos, end_bytes, (size_t)end_len);
+            pos += end_len;
         }
         Py_END_ALLOW_THREADS
+        if (failed_row >= 0) {
+            PyErr_Format(PyExc_ValueError, "format_rows: the value at row %zd, column %zd is not finite or too large "
+                                           "for the repr style", failed_row, failed_col);
+            goto done;
+        }
         result = Py_BuildValue("nn", row, pos);
     }
 done:
@@ -233,6 +335,10 @@ done:
         PyBuffer_Release(&views[i]);
     PyBuffer_Release(&out);
     PyBuffer_Release(&tail);
+    if (endb.buf)
+        PyBuffer_Release(&endb);
+    if (leadb.buf)
+        PyBuffer_Release(&leadb);
     return result;
 }
 
@@ -324,10 +430,13 @@ done:
 
 static PyMethodDef methods[] = {
     {"format_rows", (PyCFunction)(void (*)(void))format_rows, METH_VARARGS | METH_KEYWORDS,
-     "format_rows(out, columns, decimals, tail, start, stop, sep=',', end='\\n', exact=False) -> (next_row, used)\n\n"
+     "format_rows(out, columns, decimals, tail, start, stop, sep=',', end=b'\\n', lead=b'', exact=False, style=0)\n"
+     "-> (next_row, used)\n\n"
      "Rows [start, stop) of the columns as text into the writable buffer out: float64 columns as\n"
      "'%.<d>f' % x (NaN empty), int64 columns (decimals < 0) as str(v), then tail; stops early when out\n"
-     "has no room for another row.  exact=True writes every float through snprintf (the reference)."},
+     "has no room for another row.  exact=True writes every float through snprintf (the reference).  lead and\n"
+     "end: bytes before and after each row.  style=1: each float as repr(numpy.round(x, d) + 0.0) (JSON's text),\n"
+     "a ValueError for a value not finite or with |x| 10**d >= 2**52 (Python's repr is needed)."},
     {"scan_numbers", scan_numbers, METH_VARARGS,
      "scan_numbers(text, pos, value, stop, ok, slow) -> None\n\n"
      "For each letter at byte pos[i] (int64) of the ASCII text: the value of the number after it\n"

@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["fixed_block", "fixed_column", "int_block", "const_block", "join_rows", "text_block", "repr_column",
-           "compiled_rows", "HAVE_COMPILED"]
+           "compiled_rows", "repr_ready", "HAVE_COMPILED"]
 
 try:  # the optional C formatter (setup.py builds it where a compiler is found): the same bytes, ~4x faster
     from .._fastfmt import format_rows as _format_rows
@@ -338,36 +338,43 @@ def repr_column(x: np.ndarray, decimals: int, nan: str = "null") -> "np.ndarray 
 
 
 def compiled_rows(columns: Sequence[tuple[np.ndarray, "int | None"]], tail: str = "", sep: str = ",",
-                  end: str = "\n", chunk_bytes: int = COMPILED_CHUNK_BYTES, threads: int = 2):
+                  end: str = "\n", chunk_bytes: int = COMPILED_CHUNK_BYTES, threads: int = 2, *, lead: str = "",
+                  style: str = "fixed"):
     """The rows of ``columns`` as text, formatted by the compiled formatter, in order, as bytearray chunks.
 
-    ``columns``: ``(values, decimals)`` per field, ``decimals`` None for an integer column (``str(v)``),
-    else ``'%.<decimals>f' % v`` with NaN as the empty field, exactly as :func:`fixed_column` and
-    :func:`int_block` write them through :func:`join_rows`; ``tail`` (constant text) follows the
-    last column after one more ``sep``.  With ``threads`` > 1 the blocks of rows are formatted by
-    that many threads at once (the formatter runs without the GIL), the chunks still yielded in
-    order.  Raises RuntimeError where the formatter was not built (check :data:`HAVE_COMPILED`).
+    ``columns``: ``(values, decimals)`` per field, ``decimals`` None for an integer column (``str(v)``).
+    ``style="fixed"``: each float as ``'%.<decimals>f' % v`` with NaN as the empty field, exactly as
+    :func:`fixed_column` and :func:`int_block` write them through :func:`join_rows`; ``style="repr"``:
+    as ``repr(np.round(v, decimals) + 0.0)``, exactly as :func:`repr_column` (JSON's rows; a ValueError
+    for a value that is not finite or has ``|v| 10**decimals >= 2**52``: check with :func:`repr_ready`).
+    Each row is ``lead``, the fields joined by ``sep``, then ``tail`` (constant text, after one more
+    ``sep``) and ``end``.  With ``threads`` > 1 the blocks of rows are formatted by that many threads
+    at once (the formatter runs without the GIL), the chunks still yielded in order.  Raises
+    RuntimeError where the formatter was not built (check :data:`HAVE_COMPILED`).
     """
     if _format_rows is None:
         raise RuntimeError("finplan._fastfmt was not built: use join_rows")
+    if style not in ("fixed", "repr"):
+        raise ValueError(f"compiled_rows: style must be fixed or repr, got {style!r}")
     n = len(columns[0][0]) if columns else 0
     cols = tuple(np.asarray(v, np.float64) if d is not None else np.asarray(v).astype(np.int64, copy=False)
                  for v, d in columns)
     decs = tuple(-1 if d is None else int(d) for _, d in columns)
-    tail_b = tail.encode("ascii")
+    tail_b, end_b, lead_b = tail.encode("ascii"), end.encode("ascii"), lead.encode("ascii")
     size = max(int(chunk_bytes), 64 * 1024)
+    kind = 1 if style == "repr" else 0
 
     def block(a: int, b: int) -> list[bytearray]:
         out = []
         while a < b:
             buf = bytearray(size)
-            a, used = _format_rows(buf, cols, decs, tail_b, a, b, sep, end)
+            a, used = _format_rows(buf, cols, decs, tail_b, a, b, sep, end_b, lead_b, False, kind)
             del buf[used:]
             out.append(buf)
         return out
 
-    # rows per block: about one chunk of text (a row's text is at most 32 bytes a value, plus the tail)
-    rows = max(1, size // (32 * len(cols) + len(tail_b) + 2))
+    # rows per block: about one chunk of text (a row's text is at most 32 bytes a value, plus the rest)
+    rows = max(1, size // (32 * len(cols) + len(tail_b) + len(lead_b) + len(end_b) + 1))
     bounds = [(a, min(a + rows, n)) for a in range(0, n, rows)]
     if threads <= 1 or len(bounds) < 4:
         for a, b in bounds:
@@ -382,3 +389,14 @@ def compiled_rows(columns: Sequence[tuple[np.ndarray, "int | None"]], tail: str 
             if k + threads < len(bounds):
                 ahead.append(pool.submit(block, *bounds[k + threads]))
             yield from done.result()
+
+
+def repr_ready(x: np.ndarray, decimals: int) -> bool:
+    """True when :func:`compiled_rows`' ``repr`` style can write every value of ``x``: all finite, with
+    ``|rint(x 10**decimals)| < 2**52`` (else :func:`repr_column`, which hands those to Python)."""
+    x = np.asarray(x, dtype=np.float64)
+    if not len(x):
+        return True
+    with np.errstate(over="ignore", invalid="ignore"):
+        top = float(np.max(np.abs(x))) * 10.0 ** int(decimals)
+    return bool(np.isfinite(top) and top < _EXACT_LIMIT - 1)

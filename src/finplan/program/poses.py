@@ -155,14 +155,16 @@ def json_data(tr: "Trajectory", decimals: int = 6) -> dict[str, Any]:
             "columns": list(COLUMNS + EXTRA), "rows": data.tolist()}
 
 
-def json_chunks(tr: "Trajectory", decimals: int = 6, block_rows: int = CSV_BLOCK_ROWS):
+def json_chunks(tr: "Trajectory", decimals: int = 6, block_rows: int = CSV_BLOCK_ROWS, compiled: bool = True):
     """The bytes of the trajectory JSON: ``json_text(json_data(tr, decimals), separators=(",", ":"))``.
 
-    The ``rows`` are formatted a whole column at a time (:func:`finplan.program.fixedfmt.repr_column`,
-    byte for byte :func:`json.dumps`' text of the rounded values), in blocks of ``block_rows`` rows,
-    instead of as Python lists of floats.
+    The ``rows`` are formatted by the compiled formatter (:func:`finplan.program.fixedfmt.compiled_rows`,
+    ``style="repr"``) where it was built, ``compiled`` is True and every value is finite and small
+    enough for it, else a whole column at a time (:func:`finplan.program.fixedfmt.repr_column`, the
+    reference), byte for byte :func:`json.dumps`' text of the rounded values, in blocks of
+    ``block_rows`` rows, instead of as Python lists of floats.
     """
-    from .fixedfmt import join_rows, repr_column
+    from .fixedfmt import HAVE_COMPILED, compiled_rows, join_rows, repr_column, repr_ready
 
     data = {"format": "finplan-trajectory", "version": 1, "meta": json_safe(tr.meta),
             "columns": list(COLUMNS + EXTRA), "rows": []}
@@ -178,6 +180,18 @@ def json_chunks(tr: "Trajectory", decimals: int = 6, block_rows: int = CSV_BLOCK
     columns = [(tr.t_s, td)] + [(p[:, i], decimals) for i in range(3)] + [(q[:, i], decimals) for i in range(4)]
     columns += [(tr.feed_mm_s, decimals)] + [(nrm[:, i], decimals) for i in range(3)]
     columns += [(tr.s_mm, decimals), (tr.accel_mm_s2, decimals), (np.asarray(tr.segment).astype(float), decimals)]
+    if compiled and HAVE_COMPILED and all(repr_ready(v, d) for v, d in columns):
+        # rows "[a,b,...]," then the last one's comma dropped: the list's "[r1],[r2],...,[rn]"
+        last = None
+        for chunk in compiled_rows(columns, lead="[", end="],", style="repr"):
+            if last is not None:
+                yield last
+            last = chunk
+        if last is not None:
+            del last[-1:]
+            yield last
+        yield b"]}"
+        return
     for a in range(0, n, block_rows):
         b = min(a + block_rows, n)
         text = join_rows([repr_column(v[a:b], d) for v, d in columns], sep=",", end="],[")
