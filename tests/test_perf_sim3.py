@@ -147,3 +147,39 @@ def test_trace_formatted_by_two_threads_is_the_same_bytes(n, block, monkeypatch)
     buf = io.StringIO()
     np.savetxt(buf, np.column_stack(cols), fmt="%.9g", delimiter=",")
     assert one == two == (head + buf.getvalue()).encode("ascii")
+
+
+def test_prefault_thread_changes_nothing_the_loop_computes(monkeypatch):
+    """The output's pages made present by a second thread (sim.pages.Prefault): the loop's values are the
+    same bits as without it; the pages it reaches keep what was written in them (populate never zeroes a
+    present page), and the thread is joined when the block ends, also when the block fails."""
+    from finplan.sim import cell
+    from finplan.sim import pages
+    from finplan.sim.paths import straight_pass
+    from finplan.sim.spec import ActuatorSpec, ContactSpec, FilterSpec, ProcessSpec, SensorSpec, VibrationSpec
+
+    process = ProcessSpec(force_n=20, controller="hybrid-pi", estimator="meso", filter=("notch", "td"),
+                          rate_hz=4000, contact=ContactSpec(stiffness_n_mm=10), actuator=ActuatorSpec(kind="adrc-joint"),
+                          sensor=SensorSpec(noise_n=0.3), vibration=VibrationSpec(amp_n=4, freq_hz=110, drift_hz=5),
+                          filters=FilterSpec(notch_k1=0.3, notch_k2=0.003, fft_hop_s=0.5), duration_s=12.0)
+    traj = straight_pass(length_mm=100, feed_mm_s=15)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(pages, "MIN_BYTES", 1)
+    a = cell.run_cell(traj, process, 3)
+    monkeypatch.setattr(pages, "MIN_BYTES", 1 << 62)
+    b = cell.run_cell(traj, process, 3)
+    for name in ("force_n", "force_meas_n", "force_est_n", "z_cmd_mm", "z_mm", "drive", "notch_hz",
+                 "surface_err_mm", "xy_mm", "speed_mm_s", "dir_xy"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+    monkeypatch.setattr(pages, "MIN_BYTES", 1)
+    buf = np.arange(6 * 300_000, dtype=float).reshape(6, 300_000)
+    with pages.Prefault(buf) as pf:
+        buf[:, ::7] = -1.0
+    want = np.arange(6 * 300_000, dtype=float).reshape(6, 300_000)
+    want[:, ::7] = -1.0
+    assert np.array_equal(buf, want)
+    assert pf._thread is None and (pf.done or not pf.started or pf._stop.is_set())
+    with pytest.raises(RuntimeError), pages.Prefault(np.empty((14, 200_000))) as pf2:
+        raise RuntimeError("the loop failed")
+    assert pf2._thread is None

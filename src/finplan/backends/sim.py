@@ -167,16 +167,18 @@ class SimBackend:
             raise LimitError(f"{recipe.source}: process.{key} {getattr(process, key):g} N exceeds "
                              f"machine.max_force_n {max_f:g} N")
         self.check_plan(plan)  # the bounds of the work, before anything is allocated
-        bounds = None
-        surface = getattr(plan, "surface", None)
-        if surface is not None:
-            try:
-                bounds = surface.bounds_mm
-            except (AttributeError, NotImplementedError):  # pragma: no cover - surfaces without bounds
-                bounds = None
         if options.progress:
             options.progress(0.0, "simulating")
-        with small_pages():  # the run's arrays and the trace's buffer: see finplan.sim.engine.small_pages
+        # the run's arrays, the trace's buffer and the surface's bounds (a 201 x 201 grid of a NURBS, made on
+        # the first call): see finplan.sim.engine.small_pages
+        with small_pages():
+            bounds = None
+            surface = getattr(plan, "surface", None)
+            if surface is not None:
+                try:
+                    bounds = surface.bounds_mm
+                except (AttributeError, NotImplementedError):  # pragma: no cover - surfaces without bounds
+                    bounds = None
             return self._run(plan, options, bounds)
 
     def _run(self, plan: "Plan", options: RunOptions, bounds: Any) -> RunResult:

@@ -21,6 +21,7 @@ from ..errors import InputError, SimulationDivergedError
 from ..tolerances import TINY, TOL
 from . import actuators as _act
 from . import kernel as K
+from .pages import Prefault
 from .checks import GENERIC_GAINS, check_names, check_process, resolve_gains  # noqa: F401
 from .spec import ProcessSpec
 
@@ -371,8 +372,9 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
         out = np.empty((K.N_OUT, li.n))
         gloop = K.gen_loop_py if python else K.gen_loop
         none = np.zeros(1)
-        gloop(icfg, P, 1, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, f_cmd, none, none, none, li.noise, none,
-              out, status)
+        with Prefault(out):  # out's pages made present by a second thread ahead of the loop (same values)
+            gloop(icfg, P, 1, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, f_cmd, none, none, none, li.noise,
+                  none, out, status)
         err, speed = out[K.O_ERR], out[K.O_SPEED]
         pts = out[K.O_X:K.O_ZP + 1].T
         dir_xy = out[K.O_DIRX:K.O_DIRY + 1].T

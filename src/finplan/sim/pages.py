@@ -1,0 +1,102 @@
+"""The pages of a large output array made present by a second thread, ahead of the loop that fills it.
+
+A long run's loop writes its (rows, n) output once, a column at a time: each 4 kB page of each row is
+faulted in (trapped, zeroed, mapped) when the loop first reaches it, about 0.3 ms per MB here, a third of
+what the 4 kHz loop itself costs.  :class:`Prefault` asks the kernel for those pages beforehand
+(``madvise(MADV_POPULATE_WRITE)``, Linux 5.14 and later, through ctypes so the GIL is released) in a
+thread of its own, a slice of every row at a time in the order the loop reaches them, so that the loop
+finds them present.  Nothing the loop computes changes; where the call is not available (another system,
+an older kernel) or the process may use a single CPU, nothing is done.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from typing import Any
+
+import numpy as np
+
+#: arrays smaller than this are left to fault in as they are written [bytes]
+MIN_BYTES = 8 << 20
+#: bytes of each row made present per step of the thread (in the order the loop writes them)
+SLICE_BYTES = 256 << 10
+#: madvise(2)'s MADV_POPULATE_WRITE (Linux)
+MADV_POPULATE_WRITE = 23
+_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+_madvise: Any = None
+
+
+def _libc_madvise() -> Any:
+    """libc's madvise through ctypes (None where there is none)."""
+    global _madvise
+    if _madvise is None:
+        _madvise = False
+        if sys.platform.startswith("linux"):
+            try:
+                import ctypes
+
+                fn = ctypes.CDLL(None, use_errno=True).madvise
+                fn.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+                fn.restype = ctypes.c_int
+                _madvise = fn
+            except (OSError, AttributeError):  # pragma: no cover - a libc without madvise
+                _madvise = False
+    return _madvise or None
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
+        return os.cpu_count() or 1
+
+
+class Prefault:
+    """Context manager: the pages of ``out`` (rows, n) made present by a thread while the block runs
+    (joined when the block ends, whatever happens in it).
+
+    ``started`` says whether the thread runs; ``done`` whether it went through every row to the end.
+    """
+
+    def __init__(self, out: np.ndarray) -> None:
+        self.out = out
+        self.started = False
+        self.done = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> "Prefault":
+        out = self.out
+        fn = _libc_madvise()
+        if (fn is None or out.ndim != 2 or not out.flags.c_contiguous or out.nbytes < MIN_BYTES
+                or _cpus() < 2):
+            return self
+        self._thread = threading.Thread(target=self._run, args=(fn,), name="finplan-prefault", daemon=True)
+        self._thread.start()
+        self.started = True
+        return self
+
+    def _run(self, fn: Any) -> None:
+        out = self.out
+        base = int(out.ctypes.data)
+        row_bytes = out.shape[1] * out.itemsize
+        for lo in range(0, row_bytes, SLICE_BYTES):
+            hi = min(row_bytes, lo + SLICE_BYTES)
+            for r in range(out.shape[0]):
+                if self._stop.is_set():
+                    return
+                a = base + r * row_bytes + lo
+                start = -(-a // _PAGE) * _PAGE          # whole pages inside [a, a + hi - lo)
+                end = (a + hi - lo) // _PAGE * _PAGE
+                if end > start and fn(start, end - start, MADV_POPULATE_WRITE) != 0:
+                    return  # not supported here (or no memory): the loop faults the pages in itself
+        self.done = True
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
