@@ -343,3 +343,66 @@ def test_trajectory_json_compiled_equals_numpy_and_json_dumps(tmp_path):
         assert b"".join(json_chunks(tr, compiled=False)) == want
     write_json(tr, tmp_path / "t.json")
     assert (tmp_path / "t.json").read_bytes() == want
+
+
+SURFACES = os.path.join(os.path.dirname(__file__), "..", "surfaces")
+
+
+def test_a_mesh_read_from_the_cache_projects_as_the_processed_one(tmp_path, monkeypatch):
+    """The cached surface (no trimesh) gives the processed mesh's hits, normals, faces and info, bit for bit."""
+    from finplan.geometry.mesh import MeshSurface
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("FINPLAN_NO_CACHE", raising=False)
+    stl = os.path.join(SURFACES, "die.stl")
+    fresh = MeshSurface.load(stl, cache=False)
+    MeshSurface.load(stl)  # writes the entry
+    cached = MeshSurface.load(stl)
+    assert cached._mesh is None  # nothing built from trimesh
+    rng = np.random.default_rng(5)
+    lo, hi = fresh.bounds_mm
+    xy = np.column_stack([rng.uniform(lo[0] - 5, hi[0] + 5, 20000), rng.uniform(lo[1] - 5, hi[1] + 5, 20000)])
+    for d in ([0.0, 0.0, -1.0], [0.2, -0.1, -1.0]):
+        for normal in ("vertex", "face"):
+            a = fresh.project(xy, d, normal=normal, strict=False)
+            b = cached.project(xy, d, normal=normal, strict=False)
+            assert np.array_equal(a.face, b.face) and (a.face < 0).any()  # some rays miss, off the die
+            assert np.array_equal(a.points_mm, b.points_mm, equal_nan=True)
+            assert np.array_equal(a.normals, b.normals, equal_nan=True)
+    assert cached.info() == fresh.info()
+    assert np.array_equal(cached.bounds_mm, fresh.bounds_mm) and cached.area_mm2 == fresh.area_mm2
+    assert cached.mesh.faces.shape == fresh.mesh.faces.shape  # the trimesh, built when asked for
+    assert np.array_equal(cached.mesh.triangles, fresh.mesh.triangles)
+
+
+def test_unitize_rows_is_trimesh_unitize_bit_for_bit():
+    trimesh_util = pytest.importorskip("trimesh.util")
+    from finplan.geometry.mesh import unitize_rows
+
+    rng = np.random.default_rng(9)
+    for _ in range(300):
+        d = rng.normal(size=(int(rng.integers(1, 4)), 3)) * 10.0 ** rng.uniform(-6, 6)
+        assert np.array_equal(unitize_rows(d), trimesh_util.unitize(d))
+    zero = np.zeros((1, 3))
+    assert np.array_equal(unitize_rows(zero), trimesh_util.unitize(zero))
+
+
+def test_a_cached_mesh_command_does_not_import_trimesh(tmp_path):
+    """``path generate`` on an STL read from the cache never imports trimesh (0.5 s of scipy.spatial)."""
+    pytest.importorskip("embreex")
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
+    env.pop("FINPLAN_NO_CACHE", None)
+    code = ("import sys\n"
+            "from finplan.planning import plan\n"
+            "from finplan.recipe import load_recipe\n"
+            f"p = plan(load_recipe({os.path.join(os.path.dirname(__file__), '..', 'recipes', 'die-stl-hilbert.yaml')!r}))\n"
+            "print(p.trajectory.n, 'trimesh' in sys.modules)\n")
+    first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    second = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
+    n1, imported1 = first.stdout.split()
+    n2, imported2 = second.stdout.split()
+    assert n1 == n2 and imported1 == "True" and imported2 == "False"

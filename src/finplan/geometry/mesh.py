@@ -44,20 +44,37 @@ class MeshSurface(Surface):
 
     def __init__(self, mesh: Any, *, source: str = "") -> None:
         self.source = source
-        self.mesh = mesh
+        self._mesh = mesh
         v = np.asarray(mesh.vertices, dtype=float)
         f = np.asarray(mesh.faces)
         if f.size == 0 or v.size == 0:
             raise SurfaceError(f"{source or 'mesh'}: holds no triangles (empty or corrupt file)")
         check_vertices(v, source or "mesh")
-        if float(mesh.area) <= 0.0:
+        self._area = float(mesh.area)
+        if self._area <= 0.0:
             raise SurfaceError(f"{source or 'mesh'}: all triangles are degenerate (zero area)")
+        self._vertices = v
         self._tri = np.asarray(mesh.triangles, dtype=float)
         self._face_n = np.asarray(mesh.face_normals, dtype=float)
         self._vert_n = np.asarray(mesh.vertex_normals, dtype=float)
         self._faces = f
+        self._bounds = np.asarray(mesh.bounds, dtype=float)
+        self._scale = float(mesh.scale)  # trimesh's "scale" (the bounds' diagonal), which sets embree's
+        self._watertight: bool | None = None  # asked of trimesh when first needed
+        self._embree: Any = None  # our own embree scene (a surface read from the cache, which has no trimesh)
         self._rows: FloatArray | None = None  # per-face terms of the hit and normal, built on first use
         self._rows_dir: bytes | None = None  # the ray direction of their n . d column
+
+    @property
+    def mesh(self) -> Any:
+        """The ``trimesh.Trimesh`` (of a surface read from the cache: built on first use, which imports
+        trimesh, about 0.5 s; projection does not need it where embreex is installed)."""
+        if self._mesh is None:
+            import trimesh
+
+            self._mesh = trimesh.Trimesh(self._vertices, self._faces, face_normals=self._face_n,
+                                         vertex_normals=self._vert_n, process=False, validate=False)
+        return self._mesh
 
     @classmethod
     def load(cls, path: str | Path, *, cache: bool = True) -> "MeshSurface":
@@ -113,14 +130,37 @@ class MeshSurface(Surface):
 
     @classmethod
     def _from_arrays(cls, arrays: dict[str, np.ndarray], *, source: str) -> "MeshSurface":
-        """A surface from the arrays of a cache entry (:data:`_CACHE_ARRAYS`), nothing recomputed."""
-        import trimesh
-
-        mesh = trimesh.Trimesh(arrays["vertices"], arrays["faces"], face_normals=arrays["face_normals"],
-                               vertex_normals=arrays["vertex_normals"], process=False, validate=False)
-        surface = cls(mesh, source=source)
+        """A surface from the arrays of a cache entry (:data:`_CACHE_ARRAYS`), nothing recomputed and
+        trimesh not imported (until :attr:`mesh` is asked for)."""
+        surface = cls.__new__(cls)
+        surface.source = source
+        surface._mesh = None
+        v = np.asarray(arrays["vertices"], dtype=float)
+        check_vertices(v, source or "mesh")
+        surface._area = float(arrays["area"])
+        if not surface._area > 0.0:
+            raise SurfaceError(f"{source or 'mesh'}: all triangles are degenerate (zero area)")
+        surface._vertices = v
+        surface._faces = np.asarray(arrays["faces"])
+        surface._tri = v.view(np.ndarray)[surface._faces]  # trimesh's Trimesh.triangles
+        surface._face_n = np.asarray(arrays["face_normals"], dtype=float)
+        surface._vert_n = np.asarray(arrays["vertex_normals"], dtype=float)
+        surface._bounds = np.asarray(arrays["bounds"], dtype=float)
+        surface._scale = float(arrays["scale"])
+        surface._watertight = bool(arrays["watertight"])
+        surface._embree = None
         surface._rows = np.array(arrays["rows"], dtype=float, order="C")
+        surface._rows_dir = None
         return surface
+
+    def _own_embree(self) -> Any:
+        """The embree scene of a surface read from the cache (no trimesh), or None without embreex."""
+        if self._embree is None:
+            try:
+                self._embree = _EmbreeScene(self._vertices, self._faces, self._scale)
+            except ImportError:  # no embreex: trimesh's own ray engine, through self.mesh
+                self._embree = False
+        return self._embree or None
 
     # -- projection ------------------------------------------------------------------
 
@@ -187,13 +227,14 @@ class MeshSurface(Surface):
         tri = np.full(n, -1, dtype=np.int64)
         if n == 0:
             return tri
-        ray = self.mesh.ray
-        scene = getattr(ray, "_scene", None) if type(ray).__module__.endswith("ray_pyembree") else None
+        scene = self._own_embree() if self._mesh is None else None
+        ray = None
+        if scene is None:
+            ray = self.mesh.ray
+            scene = getattr(ray, "_scene", None) if type(ray).__module__.endswith("ray_pyembree") else None
         if scene is not None and hasattr(scene, "run"):
-            import trimesh.util
-
             # trimesh unitizes each (n, 3) row this way; one row gives the same bits
-            du = trimesh.util.unitize(d[None, :])
+            du = unitize_rows(d[None, :])
             return np.asarray(scene.run(origins, np.broadcast_to(du, (n, 3))), dtype=np.int64)
         idx_tri, idx_ray = ray.intersects_id(origins, np.broadcast_to(d, (n, 3)), multiple_hits=False,
                                              return_locations=False)
@@ -326,27 +367,66 @@ class MeshSurface(Surface):
 
     @property
     def bounds_mm(self) -> FloatArray:
-        return np.asarray(self.mesh.bounds, dtype=float)
+        return self._bounds.copy()
 
     @property
     def area_mm2(self) -> float:
-        return float(self.mesh.area)
+        return self._area
 
     @property
     def watertight(self) -> bool:
-        return bool(self.mesh.is_watertight)
+        if self._watertight is None:
+            self._watertight = bool(self.mesh.is_watertight)
+        return self._watertight
 
     def info(self) -> dict[str, Any]:
+        engine = "ray_pyembree" if self._mesh is None and self._own_embree() is not None else \
+            type(self.mesh.ray).__module__.rsplit(".", 1)[-1]
         return {
             "kind": self.kind,
             "source": self.source,
             "bounds_mm": (self.bounds_mm.round(6) + 0.0).tolist(),
             "area_mm2": round(self.area_mm2, 6),
             "faces": int(len(self._faces)),
-            "vertices": int(len(self.mesh.vertices)),
+            "vertices": int(len(self._vertices)),
             "watertight": self.watertight,
-            "ray_engine": type(self.mesh.ray).__module__.rsplit(".", 1)[-1],
+            "ray_engine": engine,
         }
+
+
+def unitize_rows(vectors: FloatArray) -> FloatArray:
+    """(n, m) rows divided by their lengths exactly as ``trimesh.util.unitize`` does (the same bits):
+    the norm as ``sqrt(dot(v * v, ones))``, its reciprocal, then a product (rows of zero length kept)."""
+    norm = np.sqrt(np.dot(vectors * vectors, [1.0] * vectors.shape[1]))
+    valid = norm > _TRIMESH_TOL_ZERO
+    norm[valid] **= -1
+    return vectors * norm.reshape((-1, 1))
+
+
+#: trimesh.constants.tol.zero, below which trimesh treats a length as zero
+_TRIMESH_TOL_ZERO = np.finfo(np.float64).resolution * 100
+
+
+class _EmbreeScene:
+    """An embree scene of a mesh's triangles as trimesh's ``ray_pyembree`` builds it: the vertices moved
+    to the box's corner and scaled by 100 / (the bounds' diagonal) in float64, then cast to float32;
+    rays moved and scaled the same way.  The same scene, so the same first hits, without importing
+    trimesh (about 0.5 s of every command on a mesh read from the cache)."""
+
+    def __init__(self, vertices: FloatArray, faces: IntArray, scale: float) -> None:
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        scaled = np.array(vertices, dtype=np.float64)
+        self.origin = scaled.min(axis=0)
+        self.scale = float(100.0 / scale if scale >= _TRIMESH_TOL_ZERO else 100.0)
+        scaled = (scaled - self.origin) * self.scale
+        self.scene = rtcore_scene.EmbreeScene()
+        TriangleMesh(scene=self.scene, vertices=scaled.astype(np.float32), indices=np.asarray(faces).astype(np.int32))
+
+    def run(self, origins: FloatArray, directions: FloatArray) -> Any:
+        scaled = (np.array(origins, dtype=np.float64) - self.origin) * self.scale
+        return self.scene.run(scaled.astype(np.float32), directions.astype(np.float32))
 
 
 def check_vertices(v: FloatArray, source: str) -> None:
@@ -372,10 +452,12 @@ def check_vertices(v: FloatArray, source: str) -> None:
 # -- the processed-mesh cache ------------------------------------------------------------
 
 #: arrays of a cache entry (an uncompressed ``.npz``)
-_CACHE_ARRAYS = ("vertices", "faces", "face_normals", "vertex_normals", "rows")
+_CACHE_ARRAYS = ("vertices", "faces", "face_normals", "vertex_normals", "rows", "bounds", "area", "scale",
+                 "watertight")
 #: bumped when what is cached, or how it is computed, changes (2: vertices checked before processing,
-#: so no entry of a mesh with non-finite or huge vertices written by version 1 is read back)
-_CACHE_VERSION = 2
+#: so no entry of a mesh with non-finite or huge vertices written by version 1 is read back; 3: trimesh's
+#: bounds, area, scale and watertightness kept too, so that a surface read back needs no trimesh)
+_CACHE_VERSION = 3
 
 
 def mesh_cache_dir() -> Path:
@@ -388,17 +470,25 @@ def mesh_cache_dir() -> Path:
 def _cache_entry(path: Path) -> Path | None:
     """The cache file of a mesh file: named by its content hash, size, mtime, trimesh's and the format's version."""
     try:
-        import trimesh
-
         st = path.stat()
         digest = hashlib.sha256()
         with path.open("rb") as fh:
             for block in iter(lambda: fh.read(1 << 20), b""):
                 digest.update(block)
-        digest.update(f"{st.st_size}:{st.st_mtime_ns}:{trimesh.__version__}:{_CACHE_VERSION}".encode())
+        digest.update(f"{st.st_size}:{st.st_mtime_ns}:{_trimesh_version()}:{_CACHE_VERSION}".encode())
     except OSError:
         return None
     return mesh_cache_dir() / f"{digest.hexdigest()[:40]}.npz"
+
+
+def _trimesh_version() -> str:
+    """trimesh's version (it processed the cached arrays), from its installed metadata: no import."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("trimesh")
+    except metadata.PackageNotFoundError:  # pragma: no cover - trimesh is a dependency
+        return "unknown"
 
 
 def _read_cache(entry: Path) -> dict[str, np.ndarray] | None:
@@ -412,7 +502,9 @@ def _read_cache(entry: Path) -> dict[str, np.ndarray] | None:
         ok = (v.ndim == 2 and v.shape[1] == 3 and f.ndim == 2 and f.shape[1] == 3 and len(f) > 0
               and arrays["face_normals"].shape == f.shape and arrays["vertex_normals"].shape == v.shape
               and rows.shape == (len(f), _ND + 1) and np.issubdtype(f.dtype, np.integer)
-              and int(f.min()) >= 0 and int(f.max()) < len(v))
+              and int(f.min()) >= 0 and int(f.max()) < len(v)
+              and arrays["bounds"].shape == (2, 3) and arrays["area"].shape == () and arrays["scale"].shape == ()
+              and arrays["watertight"].shape == ())
         return arrays if ok else None
     except Exception:  # noqa: BLE001 - a corrupt entry of any kind is rebuilt
         return None
@@ -425,7 +517,9 @@ def _write_cache(entry: Path, surface: "MeshSurface") -> None:
     mesh = surface.mesh
     arrays = {"vertices": np.asarray(mesh.vertices, float), "faces": np.asarray(mesh.faces, np.int64),
               "face_normals": surface._face_n, "vertex_normals": surface._vert_n,
-              "rows": surface._face_rows(np.array([0.0, 0.0, -1.0]))}
+              "rows": surface._face_rows(np.array([0.0, 0.0, -1.0])), "bounds": surface._bounds,
+              "area": np.float64(surface._area), "scale": np.float64(surface._scale),
+              "watertight": np.bool_(surface.watertight)}
     try:
         with atomic_write(entry, "wb") as fh:
             np.savez(fh, **arrays)
