@@ -183,3 +183,18 @@ def test_prefault_thread_changes_nothing_the_loop_computes(monkeypatch):
     with pytest.raises(RuntimeError), pages.Prefault(np.empty((14, 200_000))) as pf2:
         raise RuntimeError("the loop failed")
     assert pf2._thread is None
+
+
+@pytest.mark.parametrize("scale", [0.3, 0.05, 1.0, 0.0, 1e-300])
+def test_sensor_noise_drawn_by_the_compiled_loop_is_numpys(scale):
+    """sim.noise.normal is rng.normal(0, scale, n): the same array (signs of zeros included) and the
+    generator left where NumPy leaves it (the next draw is the same)."""
+    from finplan.sim import noise
+
+    for n in (0, 1, 7, 100_003):
+        a, b = np.random.default_rng(n + 11), np.random.default_rng(n + 11)
+        x = a.normal(0.0, scale, n)
+        y = noise.normal(b, 0.0, scale, n)
+        assert x.shape == y.shape == (n,)
+        assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+        assert a.random() == b.random()

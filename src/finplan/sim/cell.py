@@ -21,6 +21,7 @@ from ..errors import InputError, SimulationDivergedError
 from ..tolerances import TINY, TOL
 from . import actuators as _act
 from . import kernel as K
+from . import noise as _noise
 from .pages import Prefault
 from .checks import GENERIC_GAINS, check_names, check_process, resolve_gains  # noqa: F401
 from .spec import ProcessSpec
@@ -210,7 +211,8 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
         G[K.G_VIB_PH] = rng.uniform(0, 2 * np.pi)
     else:
         rng.uniform()
-    noise = rng.normal(0.0, process.sensor.noise_n, n) if process.sensor.noise_n > 0 else np.zeros(n)
+    # the same numbers as rng.normal(0.0, noise_n, n), drawn by a compiled loop (sim.noise)
+    noise = _noise.normal(rng, 0.0, process.sensor.noise_n, n) if process.sensor.noise_n > 0 else np.zeros(n)
     pl = process.payload
     tr_q = np.zeros((4, 1))
     if pl.mass_kg > 0:
