@@ -198,3 +198,30 @@ def test_sensor_noise_drawn_by_the_compiled_loop_is_numpys(scale):
         assert x.shape == y.shape == (n,)
         assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
         assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("sigma_mm, dist_mm", [(19.0, 0.0), (19.0, 30.0), (2.5, 1.0), (0.4, 0.2)])
+def test_rows_replayed_without_the_per_cell_search_are_the_same_bits(sigma_mm, dist_mm, monkeypatch):
+    """roughness._pass_kernel's rows of one bracket (FAST_ROWS) against every cell searched: the same
+    heights bit for bit, for a footprint much wider than the patch (seed 001) and narrower ones; and within
+    1e-9 um of the reference kernel (every cell, binary search, exp of r^2)."""
+    from finplan.sim import roughness as R
+    from finplan.sim.removal import Footprint, RemovalSamples
+    from finplan.sim.spec import RemovalSpec
+
+    rng = np.random.default_rng(int(sigma_mm * 10 + dist_mm))
+    m = 600
+    x = np.linspace(-3.0, 3.0, m) * min(sigma_mm, 3.0) + rng.normal(0.0, 0.01, m)
+    y = np.full(m, dist_mm) + 0.05 * np.sin(np.linspace(0.0, 7.0, m))
+    s = RemovalSamples(np.column_stack([x, y]), rng.uniform(10.0, 30.0, m), np.full(m, 20000.0),
+                       np.full(m, 0.05), np.column_stack([np.ones(m), np.zeros(m)]), np.full(m, 1.25))
+    fp = Footprint("gaussian", sigma_mm, 3.0 * sigma_mm, 4.0 * sigma_mm)
+    spec = RemovalSpec(patch_mm=0.3, resolution_um=5, sa_um=0.8, scratch_depth_um=0.1)
+    monkeypatch.setattr(R, "PATCH_THREAD_WORK", 10 ** 18)
+    fast = R.process_patch(s, fp, spec, (0.0, 0.0), np.random.default_rng(4))
+    monkeypatch.setattr(R, "FAST_ROWS", False)
+    slow = R.process_patch(s, fp, spec, (0.0, 0.0), np.random.default_rng(4))
+    ref = R.process_patch(s, fp, spec, (0.0, 0.0), np.random.default_rng(4), reference=True)
+    assert fast.passes == slow.passes > 3
+    assert np.array_equal(fast.after_um, slow.after_um) and not np.array_equal(fast.after_um, fast.before_um)
+    assert np.abs(fast.after_um - ref.after_um).max() <= 1e-9

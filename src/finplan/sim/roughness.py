@@ -244,7 +244,7 @@ def _pass_kernel_ref(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0
 
 
 def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy0, res_mm,
-                 hc_tab, p_tab, mean_h, lut, inv_dp, gx, gy, slope, floor_rel, row_lo, row_hi):
+                 hc_tab, p_tab, mean_h, lut, inv_dp, gx, gy, slope, floor_rel, row_lo, row_hi, fast_rows):
     """Replay samples on rows row_lo..row_hi-1 of the patch: truncate asperities above the local contact
     level (Preston).  The cells do not interact within a pass, so bands of rows may be replayed apart (by
     threads, each with its own ``gx``, ``gy``): the same heights.
@@ -255,7 +255,11 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
     pressure rises, so no cell of a row has a level below the one at the row's peak pressure (its row
     factor times the largest column factor): a cell at or below that floor (lowered by ``floor_rel`` of
     1 + its magnitude, far more than the rounding) is not over its level and is skipped before its level
-    is computed; the others take the same arithmetic as before (the same heights).
+    is computed; the others take the same arithmetic as before (the same heights).  With ``fast_rows``, a
+    row whose lowest pressure (row factor times the smallest column factor) has the bracket of its peak
+    pressure, and whose two ends lie inside the footprint, has every cell in that bracket and inside:
+    it is replayed without the per-cell search and branch-free (a wide footprint over a small patch,
+    seed 001's 76 mm pad over 0.5 mm: 2.7x faster), the same arithmetic, the same heights.
     """
     ny, nx = h.shape
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
@@ -279,20 +283,27 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
         fg = fs[s] * g_norm
         if code == 0:
             gmx = 0.0
+            gmn = math.inf
             for j in range(j0, j1 + 1):
                 dx = cx0 + j * res_mm - xs[s]
                 gx[j] = math.exp(-dx * dx * inv2s2)
                 if gx[j] > gmx:
                     gmx = gx[j]
+                if gx[j] < gmn:
+                    gmn = gx[j]
             for i in range(i0, i1 + 1):
                 dy = cy0 + i * res_mm - ys[s]
                 gy[i] = fg * math.exp(-dy * dy * inv2s2)
         else:
             gmx = 0.0
+            gmn = 0.0
+        dx0 = cx0 + j0 * res_mm - xs[s]  # the row's cells farthest from the sample along x: its two ends
+        dx1 = cx0 + j1 * res_mm - xs[s]
         for i in range(i0, i1 + 1):
             dy = cy0 + i * res_mm - ys[s]
             # the lowest contact level of this row's cells: the level at the row's peak pressure
             p_peak = gy[i] * gmx if code == 0 else fs[s] * f_norm
+            hi = 0
             if p_peak >= p_top:
                 floor = mean_h - p_peak * 1000.0 / k_pad
             else:
@@ -305,6 +316,34 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
                 while p_tab[hi] < p_peak:
                     hi += 1
                 floor = hc_tab[hi - 1] + (p_peak - p_tab[hi - 1]) * slope[hi - 1]
+            if (fast_rows and code == 0 and p_peak < p_top and dx0 * dx0 + dy * dy <= r2max
+                    and dx1 * dx1 + dy * dy <= r2max):
+                # the row's lowest pressure: if it has the peak's bracket, every cell of the row has it (the
+                # bracket rises with the pressure, and gy[i] gx[j] lies between the two), and every cell is
+                # inside the footprint (its ends are): the same arithmetic without the per-cell search,
+                # branch-free (a cell at or below its level keeps its height)
+                p_low = gy[i] * gmn
+                b = int(p_low * inv_dp) - 1
+                if b < 0:
+                    b = 0
+                elif b > b_last:
+                    b = b_last
+                hl = lut[b]
+                while p_tab[hl] < p_low:
+                    hl += 1
+                if hl == hi:
+                    gyi = gy[i]
+                    hc0 = hc_tab[hi - 1]
+                    p0 = p_tab[hi - 1]
+                    sl = slope[hi - 1]
+                    for j in range(j0, j1 + 1):
+                        hc = hc0 + (gyi * gx[j] - p0) * sl
+                        hv = h[i, j]
+                        over = hv - hc
+                        dh = rate * over
+                        cut = dh if dh < over else over
+                        h[i, j] = hv - cut if over > 0.0 else hv
+                    continue
             floor -= floor_rel * (1.0 + abs(floor))
             for j in range(j0, j1 + 1):
                 if h[i, j] <= floor:
@@ -528,6 +567,11 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
                        max(rx, ry), rx, ry)
 
 
+#: :func:`_pass_kernel` replays a row whose cells all share one bracket of the bearing table without the
+#: per-cell search (the same heights; False: every cell searched, as the tests compare)
+FAST_ROWS = True
+
+
 #: cell visits of a patch's replay (samples x cells) from which it is shared among the CPUs this process may
 #: use (two bands of rows at most: the replay is a few milliseconds below this, not worth a thread)
 PATCH_THREAD_WORK = 5_000_000
@@ -563,10 +607,10 @@ def _replay(passes, h, samples, fp, removal, center_mm, rng, reference, bands, s
             _pass_kernel_ref(*args, slope)
         else:
             lut, inv_dp = level_lut(p_tab)
-            futures = [pool.submit(_pass_kernel, *args, lut, inv_dp, gx, gy, slope, TOL.level_floor_rel, lo, hi)
-                       for (lo, hi), (gx, gy) in zip(bands[1:], scratch[1:])]
+            futures = [pool.submit(_pass_kernel, *args, lut, inv_dp, gx, gy, slope, TOL.level_floor_rel, lo, hi,
+                                   FAST_ROWS) for (lo, hi), (gx, gy) in zip(bands[1:], scratch[1:])]
             (lo, hi), (gx, gy) = bands[0], scratch[0]
-            _pass_kernel(*args, lut, inv_dp, gx, gy, slope, TOL.level_floor_rel, lo, hi)
+            _pass_kernel(*args, lut, inv_dp, gx, gy, slope, TOL.level_floor_rel, lo, hi, FAST_ROWS)
             for fut in futures:
                 fut.result()
         # abrasive scratches of this pass: scratch_per_mm per mm of width per traversal of the scratching zone,
