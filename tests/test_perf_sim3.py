@@ -225,3 +225,18 @@ def test_rows_replayed_without_the_per_cell_search_are_the_same_bits(sigma_mm, d
     assert fast.passes == slow.passes > 3
     assert np.array_equal(fast.after_um, slow.after_um) and not np.array_equal(fast.after_um, fast.before_um)
     assert np.abs(fast.after_um - ref.after_um).max() <= 1e-9
+
+
+def test_removal_map_convolution_with_two_fft_threads_is_the_same_bits(monkeypatch):
+    from finplan.sim import removal
+
+    rng = np.random.default_rng(2)
+    a = rng.random((70, 900))
+    k = rng.random((21, 21))
+    monkeypatch.setattr(removal, "FFT_THREAD_CELLS", 10 ** 18)
+    one = removal.convolve_same(a, k)
+    monkeypatch.setattr(removal, "FFT_THREAD_CELLS", 0)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    assert removal._fft_workers(1) == 2
+    two = removal.convolve_same(a, k)
+    assert np.array_equal(one, two)

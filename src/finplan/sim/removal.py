@@ -217,6 +217,24 @@ def dwell_load(samples: RemovalSamples, preston_mm2_n: float, origin_mm: FloatAr
     return np.bincount(idx, weights=wts, minlength=ny * nx)[: ny * nx].reshape(ny, nx)
 
 
+#: cells of a padded map from which its FFTs use two threads (where the process may use two CPUs)
+FFT_THREAD_CELLS = 1_000_000
+
+
+def _fft_workers(cells: int) -> int:
+    """Threads for the FFTs of a map of ``cells`` padded cells: 2 for a large map on two CPUs, else 1
+    (scipy.fft shares whole 1-D transforms among them: the same values with any number)."""
+    import os
+
+    if cells < FFT_THREAD_CELLS:
+        return 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
+        cpus = os.cpu_count() or 1
+    return 2 if cpus >= 2 else 1
+
+
 def convolve_same(a: FloatArray, k: FloatArray) -> FloatArray:
     """2-D linear convolution of ``a`` (ny, nx) with ``k`` by real FFTs, cut to ``a``'s shape centred as
     ``scipy.signal.fftconvolve(a, k, mode="same")`` (the same sums; scipy.fft alone, without the 0.3 s
@@ -225,7 +243,9 @@ def convolve_same(a: FloatArray, k: FloatArray) -> FloatArray:
 
     sy, sx = a.shape[0] + k.shape[0] - 1, a.shape[1] + k.shape[1] - 1
     fy, fx = sfft.next_fast_len(sy, True), sfft.next_fast_len(sx, True)
-    full = sfft.irfft2(sfft.rfft2(a, (fy, fx)) * sfft.rfft2(k, (fy, fx)), (fy, fx))[:sy, :sx]
+    w = _fft_workers(fy * fx)  # the 1-D transforms shared among threads: the same values
+    full = sfft.irfft2(sfft.rfft2(a, (fy, fx), workers=w) * sfft.rfft2(k, (fy, fx), workers=w), (fy, fx),
+                       workers=w)[:sy, :sx]
     oy, ox = (k.shape[0] - 1) // 2, (k.shape[1] - 1) // 2
     return np.ascontiguousarray(full[oy:oy + a.shape[0], ox:ox + a.shape[1]])
 
