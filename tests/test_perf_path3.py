@@ -406,3 +406,46 @@ def test_a_cached_mesh_command_does_not_import_trimesh(tmp_path):
     n1, imported1 = first.stdout.split()
     n2, imported2 = second.stdout.split()
     assert n1 == n2 and imported1 == "True" and imported2 == "False"
+
+
+RECIPES = os.path.join(os.path.dirname(__file__), "..", "recipes")
+
+
+@needs_c
+@pytest.mark.parametrize("name,sets", [
+    ("die-hilbert5.yaml", []),
+    ("die-hilbert5.yaml", ["output.dialect=grbl"]),
+    ("die-hilbert5.yaml", ["motion.corner=stop"]),
+    ("die-hilbert5.yaml", ["motion.corner=stop", "output.dialect=grbl", "output.decimals=3"]),
+    ("die-hilbert5.yaml", ["output.five_axis=true"]),
+    ("die-zigzag.yaml", ["output.five_axis=true", "motion.corner=stop"]),
+    ("saddle-gcode.yaml", []),
+    ("hybrid-seed004-saddle.yaml", []),
+    ("violin-nurbs.yaml", ["output.decimals=2"]),
+])
+def test_compiled_gcode_lines_equal_the_numpy_writer(name, sets, monkeypatch):
+    """The G1 lines by finplan._fastfmt.format_words: the whole program byte for byte the numpy writer's."""
+    import warnings
+
+    from finplan.planning import plan
+    from finplan.program.gcode import gcode_program
+    from finplan.recipe import load_recipe
+
+    warnings.simplefilter("ignore")
+    r = load_recipe(os.path.join(RECIPES, name), sets)
+    tr = plan(r).trajectory
+    got = gcode_program(tr, r)
+    monkeypatch.setattr(fixedfmt, "HAVE_COMPILED", False)
+    want = gcode_program(tr, r)
+    assert got == want and got.count("\n") > 100
+
+
+@needs_c
+def test_compiled_words_nan_inf_and_unsigned_zero():
+    from finplan.program.fixedfmt import compiled_words, fixed_block
+
+    x = np.array([np.nan, np.inf, -np.inf, -0.0, -1e-9, -0.0004, -0.0005, -0.0006, 0.0005, 2.5e-3, -1e300, 1e20])
+    for d in (0, 1, 3, 6):
+        got = compiled_words([x], [d], ["X"], np.zeros(len(x), np.uint8), [""], np.zeros(len(x), np.uint8), [""])
+        want = b"".join(b"X" + bytes(r[r != 0]) + b"\n" for r in fixed_block(x, d, nan="nan", signed_zero=False))
+        assert got == want

@@ -342,6 +342,140 @@ done:
     return result;
 }
 
+/* ---- G-code move lines: words of fixed-point values (finplan.program.gcode._move_lines) ---- */
+
+/* '%.<d>f' % x as the G-code writer writes it: "nan" for NaN, no '-' on a value that rounds to zero */
+static inline int put_word_value(char *dst, double x, int d) {
+    if (x != x) {
+        memcpy(dst, "nan", 3);
+        return 3;
+    }
+    int n = put_fixed(dst, x, d, 0);
+    if (n > 1 && dst[0] == '-') {
+        int zero = 1;
+        for (int k = 1; k < n && zero; k++)
+            zero = dst[k] == '0' || dst[k] == '.';
+        if (zero) {
+            memmove(dst, dst + 1, (size_t)(n - 1));
+            n -= 1;
+        }
+    }
+    return n;
+}
+
+static int bytes_table(PyObject *tuple, const char *what, Py_ssize_t *count, const char **text, Py_ssize_t *len,
+                       Py_ssize_t *longest) {
+    if (!PyTuple_Check(tuple) || PyTuple_GET_SIZE(tuple) < 1 || PyTuple_GET_SIZE(tuple) > 256) {
+        PyErr_Format(PyExc_TypeError, "format_words: %s must be a tuple of 1..256 bytes", what);
+        return -1;
+    }
+    *count = PyTuple_GET_SIZE(tuple);
+    *longest = 0;
+    for (Py_ssize_t i = 0; i < *count; i++) {
+        PyObject *item = PyTuple_GET_ITEM(tuple, i);
+        if (!PyBytes_Check(item)) {
+            PyErr_Format(PyExc_TypeError, "format_words: %s must hold bytes", what);
+            return -1;
+        }
+        text[i] = PyBytes_AS_STRING(item);
+        len[i] = PyBytes_GET_SIZE(item);
+        if (len[i] > *longest)
+            *longest = len[i];
+    }
+    return 0;
+}
+
+static PyObject *format_words(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer out, lead_index, tail_index;
+    PyObject *columns, *decimals, *words, *leads, *tails;
+    Py_ssize_t start, stop;
+    if (!PyArg_ParseTuple(args, "w*OOOnny*Oy*O", &out, &columns, &decimals, &words, &start, &stop, &lead_index,
+                          &leads, &tail_index, &tails))
+        return NULL;
+    PyObject *result = NULL;
+    Py_buffer views[MAX_COLUMNS];
+    int decs[MAX_COLUMNS];
+    Py_ssize_t strides[MAX_COLUMNS];
+    const char *word[MAX_COLUMNS], *lead[256], *tail[256];
+    Py_ssize_t word_len[MAX_COLUMNS], lead_len[256], tail_len[256], nlead, ntail, nword, lead_max, tail_max, word_max;
+    int nviews = 0;
+    Py_ssize_t ncol = 0;
+    if (!PyTuple_Check(columns) || !PyTuple_Check(decimals) || !PyTuple_Check(words)
+        || PyTuple_GET_SIZE(columns) != PyTuple_GET_SIZE(decimals) || PyTuple_GET_SIZE(columns) != PyTuple_GET_SIZE(words)) {
+        PyErr_SetString(PyExc_TypeError, "format_words: columns, decimals and words must be tuples of one length");
+        goto done;
+    }
+    ncol = PyTuple_GET_SIZE(columns);
+    if (ncol < 1 || ncol > MAX_COLUMNS) {
+        PyErr_Format(PyExc_ValueError, "format_words: 1..%d columns, got %zd", MAX_COLUMNS, ncol);
+        goto done;
+    }
+    if (bytes_table(words, "words", &nword, word, word_len, &word_max) < 0
+        || bytes_table(leads, "leads", &nlead, lead, lead_len, &lead_max) < 0
+        || bytes_table(tails, "tails", &ntail, tail, tail_len, &tail_max) < 0)
+        goto done;
+    if (start < 0 || stop < start || lead_index.len < stop || tail_index.len < stop) {
+        PyErr_SetString(PyExc_ValueError, "format_words: needs 0 <= start <= stop <= the index arrays' length");
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < ncol; i++) {
+        long dec = PyLong_AsLong(PyTuple_GET_ITEM(decimals, i));
+        if (dec == -1 && PyErr_Occurred())
+            goto done;
+        if (dec < 0 || dec > MAX_DECIMALS) {
+            PyErr_Format(PyExc_ValueError, "format_words: decimals must be 0..%d, got %ld", MAX_DECIMALS, dec);
+            goto done;
+        }
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(columns, i), &views[i], PyBUF_STRIDES | PyBUF_FORMAT) < 0)
+            goto done;
+        nviews++;
+        const char *f = views[i].format ? views[i].format : "B";
+        if (*f == '<' || *f == '=' || *f == '@')
+            f++;
+        if (!(f[0] == 'd' && f[1] == 0 && views[i].itemsize == 8) || views[i].ndim != 1 || views[i].shape[0] < stop) {
+            PyErr_Format(PyExc_ValueError, "format_words: column %zd must be 1-D float64 with at least %zd rows", i, stop);
+            goto done;
+        }
+        strides[i] = views[i].strides[0];
+        decs[i] = (int)dec;
+    }
+    {
+        const unsigned char *li = (const unsigned char *)lead_index.buf, *ti = (const unsigned char *)tail_index.buf;
+        for (Py_ssize_t r = start; r < stop; r++) {
+            if (li[r] >= nlead || ti[r] >= ntail) {
+                PyErr_Format(PyExc_ValueError, "format_words: row %zd: a lead or tail index beyond its table", r);
+                goto done;
+            }
+        }
+        const Py_ssize_t row_bound = lead_max + tail_max + 1 + ncol * (word_max + MAX_VALUE_BYTES);
+        char *buf = (char *)out.buf;
+        const Py_ssize_t cap = out.len;
+        Py_ssize_t pos = 0, row = start;
+        Py_BEGIN_ALLOW_THREADS
+        for (; row < stop && cap - pos >= row_bound; row++) {
+            memcpy(buf + pos, lead[li[row]], (size_t)lead_len[li[row]]);
+            pos += lead_len[li[row]];
+            for (Py_ssize_t c = 0; c < ncol; c++) {
+                memcpy(buf + pos, word[c], (size_t)word_len[c]);
+                pos += word_len[c];
+                pos += put_word_value(buf + pos, *(const double *)((const char *)views[c].buf + row * strides[c]), decs[c]);
+            }
+            memcpy(buf + pos, tail[ti[row]], (size_t)tail_len[ti[row]]);
+            pos += tail_len[ti[row]];
+            buf[pos++] = '\n';
+        }
+        Py_END_ALLOW_THREADS
+        result = Py_BuildValue("nn", row, pos);
+    }
+done:
+    for (int i = 0; i < nviews; i++)
+        PyBuffer_Release(&views[i]);
+    PyBuffer_Release(&out);
+    PyBuffer_Release(&lead_index);
+    PyBuffer_Release(&tail_index);
+    return result;
+}
+
 /* ---- G-code words: the number after each letter (finplan.program.gcode_read._scan_chunk's fast path) ---- */
 
 #define FAST_DIGITS 15
@@ -437,6 +571,11 @@ static PyMethodDef methods[] = {
      "has no room for another row.  exact=True writes every float through snprintf (the reference).  lead and\n"
      "end: bytes before and after each row.  style=1: each float as repr(numpy.round(x, d) + 0.0) (JSON's text),\n"
      "a ValueError for a value not finite or with |x| 10**d >= 2**52 (Python's repr is needed)."},
+    {"format_words", format_words, METH_VARARGS,
+     "format_words(out, columns, decimals, words, start, stop, lead_index, leads, tail_index, tails) -> (next_row, used)\n\n"
+     "G-code lines of rows [start, stop): leads[lead_index[r]], then per float64 column words[c] and the value as\n"
+     "'%.<d>f' (NaN as nan, no '-' on a value that rounds to zero), then tails[tail_index[r]] and a newline;\n"
+     "lead_index and tail_index are uint8 arrays, leads, tails and words tuples of bytes."},
     {"scan_numbers", scan_numbers, METH_VARARGS,
      "scan_numbers(text, pos, value, stop, ok, slow) -> None\n\n"
      "For each letter at byte pos[i] (int64) of the ASCII text: the value of the number after it\n"

@@ -25,12 +25,13 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["fixed_block", "fixed_column", "int_block", "const_block", "join_rows", "text_block", "repr_column",
-           "compiled_rows", "repr_ready", "HAVE_COMPILED"]
+           "compiled_rows", "compiled_words", "repr_ready", "HAVE_COMPILED"]
 
 try:  # the optional C formatter (setup.py builds it where a compiler is found): the same bytes, ~4x faster
     from .._fastfmt import format_rows as _format_rows
+    from .._fastfmt import format_words as _format_words
 except ImportError:  # pragma: no cover - installed without a C compiler
-    _format_rows = None
+    _format_rows = _format_words = None
 #: True when :func:`compiled_rows` can run (finplan._fastfmt was built)
 HAVE_COMPILED = _format_rows is not None
 #: bytes of text :func:`compiled_rows` formats per call (and per chunk it yields)
@@ -400,3 +401,28 @@ def repr_ready(x: np.ndarray, decimals: int) -> bool:
     with np.errstate(over="ignore", invalid="ignore"):
         top = float(np.max(np.abs(x))) * 10.0 ** int(decimals)
     return bool(np.isfinite(top) and top < _EXACT_LIMIT - 1)
+
+
+def compiled_words(columns: Sequence[np.ndarray], decimals: Sequence[int], words: Sequence[str],
+                   lead_index: np.ndarray, leads: Sequence[str], tail_index: np.ndarray, tails: Sequence[str],
+                   chunk_bytes: int = COMPILED_CHUNK_BYTES) -> bytes:
+    """G-code lines by the compiled formatter, each ended by a newline: per row ``leads[lead_index[r]]``,
+    then per column ``words[c]`` and its value as :func:`fixed_block` ``(v, decimals[c], nan="nan",
+    signed_zero=False)`` writes it, then ``tails[tail_index[r]]``.  Raises RuntimeError where the
+    formatter was not built (check :data:`HAVE_COMPILED`)."""
+    if _format_words is None:
+        raise RuntimeError("finplan._fastfmt was not built: use join_rows")
+    cols = tuple(np.asarray(v, np.float64) for v in columns)
+    n = len(cols[0]) if cols else 0
+    li = np.ascontiguousarray(lead_index, np.uint8)
+    ti = np.ascontiguousarray(tail_index, np.uint8)
+    args = (tuple(int(d) for d in decimals), tuple(w.encode("ascii") for w in words))
+    tables = (tuple(t.encode("ascii") for t in leads), tuple(t.encode("ascii") for t in tails))
+    parts, row = [], 0
+    size = max(int(chunk_bytes), 64 * 1024)
+    while row < n:
+        buf = bytearray(size)
+        row, used = _format_words(buf, cols, args[0], args[1], row, n, li, tables[0], ti, tables[1])
+        del buf[used:]
+        parts.append(buf)
+    return b"".join(parts)

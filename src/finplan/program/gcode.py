@@ -167,7 +167,7 @@ def _move_lines(p: np.ndarray, t: np.ndarray, idx: np.ndarray, stop_line: np.nda
     line only; five-axis: A B and the G93 inverse-time F on every line.  Byte for byte what
     :func:`_fmt` writes value by value.
     """
-    from .fixedfmt import const_block, join_rows, text_block
+    from .fixedfmt import HAVE_COMPILED, const_block, join_rows, text_block
 
     sel = idx[1:]
     m = len(sel)
@@ -176,6 +176,8 @@ def _move_lines(p: np.ndarray, t: np.ndarray, idx: np.ndarray, stop_line: np.nda
     stop = stop_line[1:]
     prev_stop = stop_line[:-1].copy()
     prev_stop[0] = True
+    if HAVE_COMPILED:
+        return _move_lines_compiled(p, t, idx, stop, prev_stop, cruise, dec, grbl, blend, a_deg, b_deg)
     if grbl:
         prefix = np.zeros((m, 0), np.uint8)
         suffix = text_block(["", "\nG4 P0"])[stop.astype(np.intp)]
@@ -186,18 +188,55 @@ def _move_lines(p: np.ndarray, t: np.ndarray, idx: np.ndarray, stop_line: np.nda
     blocks = [prefix, const_block("G1 X", m), _fmt_block(p[sel, 0], dec), const_block(" Y", m),
               _fmt_block(p[sel, 1], dec), const_block(" Z", m), _fmt_block(p[sel, 2], dec)]
     if a_deg is not None and b_deg is not None:
-        prev = idx[:-1]
-        dt = t[sel] - t[prev]
-        bad = ~(dt > 0)
-        if bad.any():
-            dist = np.linalg.norm(p[sel[bad]] - p[prev[bad]], axis=1)
-            dt[bad] = np.maximum(dist / cruise, TOL.inverse_time_s)
         blocks += [const_block(" A", m), _fmt_block(a_deg[sel], 3), const_block(" B", m), _fmt_block(b_deg[sel], 3),
-                   const_block(" F", m), _fmt_block(S_PER_MIN / dt, 3)]
+                   const_block(" F", m), _fmt_block(_inverse_time_f(p, t, idx, cruise), 3)]
     else:
         blocks.append(text_block(["", f" F{_fmt(_f_mm_min(cruise), 1)}"])[(np.arange(m) == 0).astype(np.intp)])
     blocks.append(suffix)
     return join_rows(blocks, sep="", end="\n")[:-1].decode("ascii")
+
+
+def _inverse_time_f(p: np.ndarray, t: np.ndarray, idx: np.ndarray, cruise: float) -> np.ndarray:
+    """G93's F of the moves to the kept samples ``idx[1:]``: 1/minutes of each move in the plan's time law
+    (a move of no duration from its length at the cruise feed, at least TOL.inverse_time_s)."""
+    sel, prev = idx[1:], idx[:-1]
+    dt = t[sel] - t[prev]
+    bad = ~(dt > 0)
+    if bad.any():
+        dist = np.linalg.norm(p[sel[bad]] - p[prev[bad]], axis=1)
+        dt[bad] = np.maximum(dist / cruise, TOL.inverse_time_s)
+    return S_PER_MIN / dt
+
+
+def _move_lines_compiled(p: np.ndarray, t: np.ndarray, idx: np.ndarray, stop: np.ndarray, prev_stop: np.ndarray,
+                         cruise: float, dec: int, grbl: bool, blend: str, a_deg: np.ndarray | None,
+                         b_deg: np.ndarray | None) -> str:
+    """:func:`_move_lines` by the compiled formatter (:func:`finplan.program.fixedfmt.compiled_words`): the
+    same lines, byte for byte."""
+    from .fixedfmt import compiled_words
+
+    sel = idx[1:]
+    m = len(sel)
+    cols = [p[sel, 0], p[sel, 1], p[sel, 2]]
+    decs = [dec, dec, dec]
+    words = ["G1 X", " Y", " Z"]
+    if grbl:
+        leads, lead_index = [""], np.zeros(m, np.uint8)
+    else:
+        leads = ["", "G61.1 ", blend + " "]
+        lead_index = np.where(stop, 1, np.where(prev_stop, 2, 0)).astype(np.uint8)
+    first = (np.arange(m) == 0).astype(np.uint8)
+    if a_deg is not None and b_deg is not None:
+        cols += [a_deg[sel], b_deg[sel], _inverse_time_f(p, t, idx, cruise)]
+        decs += [3, 3, 3]
+        words += [" A", " B", " F"]
+        tails, tail_index = ["", "\nG4 P0"], stop.astype(np.uint8) if grbl else np.zeros(m, np.uint8)
+    else:  # three-axis: the cruise F on the first line only, before a stop's G4 P0
+        feed = f" F{_fmt(_f_mm_min(cruise), 1)}"
+        tails = ["", "\nG4 P0", feed, feed + "\nG4 P0"]
+        tail_index = 2 * first + (stop.astype(np.uint8) if grbl else 0)
+    text = compiled_words(cols, decs, words, lead_index, leads, tail_index.astype(np.uint8), tails)
+    return text[:-1].decode("ascii")
 
 
 def _fmt_block(v: np.ndarray, decimals: int) -> np.ndarray:
