@@ -240,3 +240,27 @@ def test_removal_map_convolution_with_two_fft_threads_is_the_same_bits(monkeypat
     assert removal._fft_workers(1) == 2
     two = removal.convolve_same(a, k)
     assert np.array_equal(one, two)
+
+
+def test_helper_threads_only_where_a_cpu_is_free(monkeypatch):
+    """sim.pages.helper_cpus: the process's CPUs, 1 with FINPLAN_SIM_THREADS=1 or in a worker of a process
+    pool (a campaign's workers already use every CPU); then no helper thread anywhere."""
+    import multiprocessing
+
+    from finplan.sim import pages, removal, roughness, tracefmt
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.delenv("FINPLAN_SIM_THREADS", raising=False)
+    assert pages.helper_cpus() == 2
+    assert roughness._row_bands(100, 10 ** 12) == [(0, 50), (50, 100)]
+    for env, want in (("1", 1), ("3", 3), ("x", 2)):
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", env)
+        assert pages.helper_cpus() == want
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "1")
+    assert roughness._row_bands(100, 10 ** 12) == [(0, 100)]
+    assert tracefmt._threads_for(10 ** 12) == removal._fft_workers(10 ** 12) == 1
+    with pages.Prefault(np.empty((14, 200_000))) as pf:
+        assert not pf.started
+    monkeypatch.delenv("FINPLAN_SIM_THREADS")
+    monkeypatch.setattr(multiprocessing, "parent_process", lambda: object())  # as in a pool's worker
+    assert pages.helper_cpus() == 1

@@ -6,7 +6,7 @@ what the 4 kHz loop itself costs.  :class:`Prefault` asks the kernel for those p
 (``madvise(MADV_POPULATE_WRITE)``, Linux 5.14 and later, through ctypes so the GIL is released) in a
 thread of its own, a slice of every row at a time in the order the loop reaches them, so that the loop
 finds them present.  Nothing the loop computes changes; where the call is not available (another system,
-an older kernel) or the process may use a single CPU, nothing is done.
+an older kernel) or the process may use a single CPU (:func:`helper_cpus`), nothing is done.
 """
 
 from __future__ import annotations
@@ -47,11 +47,26 @@ def _libc_madvise() -> Any:
     return _madvise or None
 
 
-def _cpus() -> int:
+def helper_cpus() -> int:
+    """The CPUs the simulation's helper threads may count on (this one included): the ones this process may
+    run on, but 1 in a worker of a process pool (a campaign's: the pool already runs a process a CPU), or
+    the number in the environment variable ``FINPLAN_SIM_THREADS`` (1: no helper thread)."""
+    env = os.environ.get("FINPLAN_SIM_THREADS", "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            pass
+    mp = sys.modules.get("multiprocessing")
+    if mp is not None and mp.parent_process() is not None:
+        return 1
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
         return os.cpu_count() or 1
+
+
+_cpus = helper_cpus
 
 
 class Prefault:

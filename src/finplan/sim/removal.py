@@ -224,15 +224,11 @@ FFT_THREAD_CELLS = 1_000_000
 def _fft_workers(cells: int) -> int:
     """Threads for the FFTs of a map of ``cells`` padded cells: 2 for a large map on two CPUs, else 1
     (scipy.fft shares whole 1-D transforms among them: the same values with any number)."""
-    import os
-
     if cells < FFT_THREAD_CELLS:
         return 1
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
-        cpus = os.cpu_count() or 1
-    return 2 if cpus >= 2 else 1
+    from .pages import helper_cpus
+
+    return 2 if helper_cpus() >= 2 else 1
 
 
 def convolve_same(a: FloatArray, k: FloatArray) -> FloatArray:

@@ -580,13 +580,9 @@ PATCH_THREAD_WORK = 5_000_000
 def _row_bands(n: int, work: int) -> list[tuple[int, int]]:
     """The bands of rows [lo, hi) the patch's n rows are replayed in (one, or two when ``work`` cell visits
     are worth a second thread and this process may run on two CPUs)."""
-    import os
+    from .pages import helper_cpus
 
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
-        cpus = os.cpu_count() or 1
-    if cpus < 2 or work < PATCH_THREAD_WORK or n < 16:
+    if work < PATCH_THREAD_WORK or n < 16 or helper_cpus() < 2:
         return [(0, n)]
     return [(0, n // 2), (n // 2, n)]
 

@@ -265,15 +265,11 @@ THREAD_VALUES = 400_000
 
 def _threads_for(values: int) -> int:
     """Threads :func:`format_columns` formats ``values`` values with (1 or 2)."""
-    import os
-
     if values < THREAD_VALUES:
         return 1
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - platforms without affinity
-        cpus = os.cpu_count() or 1
-    return 2 if cpus >= 2 else 1
+    from .pages import helper_cpus
+
+    return 2 if helper_cpus() >= 2 else 1
 
 
 def _format_range(cols: "list[np.ndarray]", r0: int, r1: int, fmt: tuple[int, int, int], out: np.ndarray,
