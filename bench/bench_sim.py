@@ -9,7 +9,8 @@ Prints ratios measured in this run (absolute times are noisy; ratios are the sig
    as a multiple of real time, and against its plain-Python twin (``finplan.sim.kernel.step_loop_py``,
    the same code run by the interpreter);
 2. how the wall time grows with the simulated duration (force loop alone and the whole simulate(), as a
-   multiple of real time and of the loop alone);
+   multiple of real time and of the loop alone; simulate()'s CPU time and its wall time without helper
+   threads beside it);
 3. how it grows with the height-map resolution of the roughness patch;
 4. ``finplan run -o DIR`` from the command line on every shipped sim recipe: the marginal wall time per
    simulated second, against real time and the loop alone (``--only run`` for this section alone).
@@ -146,19 +147,22 @@ def cell(q: bool) -> None:
         p = dataclasses.replace(HEAVY, duration_s=float(dur),
                                 removal=RemovalSpec(patch_mm=0.5, resolution_um=10))
         traj = straight_pass(length_mm=15 * dur, feed_mm_s=15)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         simulate(traj, p, None, 0)   # the first call of this spec: what a command pays
         first = time.perf_counter() - t1
-        ts = first
+        ts, cs = first, time.process_time() - c1
         for _ in range(2):
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             simulate(traj, p, None, 0)
-            ts = min(ts, time.perf_counter() - t1)
+            ts, cs = min(ts, time.perf_counter() - t1), min(cs, time.process_time() - c1)
+        one = _single_threaded_s(traj, p)
         base = base or tl / dur
         print(f"   {dur:10g}   {tl * 1e3:7.1f}   {tl / dur / base:10.2f}   {ts:10.3f}   "
-              f"(simulate() {dur / ts:,.0f}x real time (first call {dur / first:,.0f}x), loop alone "
-              f"{dur / tl:,.0f}x: simulate() costs {ts / tl:.2f}x the loop; goal >= 3,000x)")
-    print("   (loop_ratio: wall time per simulated second relative to the first row; 1.0 = linear)")
+              f"(simulate() {dur / ts:,.0f}x real time, CPU {dur / cs:,.0f}x, one thread {dur / one:,.0f}x "
+              f"(first call {dur / first:,.0f}x); loop alone {dur / tl:,.0f}x: simulate() costs {ts / tl:.2f}x the "
+              f"loop; goal >= 3,000x)")
+    print("   (loop_ratio: wall time per simulated second relative to the first row; 1.0 = linear; 'one thread': "
+          "FINPLAN_SIM_THREADS=1, no helper thread)")
 
     print("\n3. wall time against height-map resolution (1 mm patch, zigzag 0.2 mm over 3 x 3 mm at 12.5 mm/s)")
     from finplan.trajectory.model import Trajectory
@@ -186,6 +190,24 @@ def cell(q: bool) -> None:
         ts = time.perf_counter() - t1
         cells = int(round(1000 / res_um)) ** 2
         print(f"   {res_um:13g}   {cells:8d}   {ts:10.3f}   {ts / cells * 1e6:10.2f}   (Ra {r.summary['ra_um']:.2f} um)")
+
+
+def _single_threaded_s(traj, p, repeat: int = 2) -> float:
+    """Best wall time [s] of simulate() without its helper threads (FINPLAN_SIM_THREADS=1)."""
+    before = os.environ.get("FINPLAN_SIM_THREADS")
+    os.environ["FINPLAN_SIM_THREADS"] = "1"
+    try:
+        best = float("inf")
+        for _ in range(repeat):
+            t1 = time.perf_counter()
+            simulate(traj, p, None, 0)
+            best = min(best, time.perf_counter() - t1)
+        return best
+    finally:
+        if before is None:
+            del os.environ["FINPLAN_SIM_THREADS"]
+        else:
+            os.environ["FINPLAN_SIM_THREADS"] = before
 
 
 def _longer(recipe, factor: float) -> list[str]:
@@ -261,7 +283,10 @@ def end_to_end(quick: bool) -> None:
     print("\n4. finplan run -o DIR, marginal time per simulated second (the recipe, and made 8-64x as long, at "
           f"least {long_s:g} s: a start-up of a second or more jitters by 0.1 s on a loaded machine; the short and "
           "the long run alternate, best of each)")
-    print(f"   load average {os.getloadavg()[0]:.2f} (2-core machine shared with other jobs)")
+    from finplan.sim.pages import helper_cpus
+
+    print(f"   load average {os.getloadavg()[0]:.2f} (2-core machine shared with other jobs); the simulation's "
+          f"helper threads may use {helper_cpus()} CPUs")
     print("   recipe                       sim_s (short/long)  wall_s (short/long)  CLI wall   CLI cpu  "
           "in-process wall/cpu  loop alone  CLI cpu / loop")
     for rec in sorted(glob.glob(os.path.join(root, "recipes", "sim-*.yaml"))):
