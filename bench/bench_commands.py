@@ -217,8 +217,9 @@ def bench_marginal_stl(tmp: Path, repeat: int) -> None:
     origins = np.column_stack([xy, np.full(len(xy), hi[2] + 1.0)])
     dirs = np.tile([0.0, 0.0, -1.0], (len(xy), 1))
     ray = surf.mesh.ray
+    r5 = load_recipe(STL_RECIPE, [f"path.order={lo_order}"])
     fns = {"ray": lambda: ray.intersects_id(origins, dirs, multiple_hits=False, return_locations=False),
-           "plan": lambda: plan(r8)}
+           "plan": lambda: plan(r8), "plan5": lambda: plan(r5)}
     for ext in (".csv", ".parquet"):
         fns[ext] = lambda ext=ext: run(generate_cmd(STL_RECIPE, hi_order, tmp / f"stl8{ext}"))
         fns[f"o5{ext}"] = lambda ext=ext: run(generate_cmd(STL_RECIPE, lo_order, tmp / f"stl5{ext}"))
@@ -229,8 +230,10 @@ def bench_marginal_stl(tmp: Path, repeat: int) -> None:
     print(f"[2b] the same on the {len(surf.mesh.faces):,}-face die STL ({engine}), order {hi_order} less order "
           f"{lo_order} ({dn:,} points added; order {hi_order}: {p8.toolpath.n:,} path points, "
           f"{p8.trajectory.n:,} samples):")
+    plan_per = (t["plan"] - t["plan5"]) / dn
     print(f"    raw ray cast of the same points (intersects_id): {per_ray * 1e6:.2f} us per point; "
-          f"the plan alone {t['plan']:.3f} s")
+          f"the plan alone {t['plan']:.3f} s, its own marginal (warm, in this process) {plan_per * 1e6:.2f} us "
+          f"per point = {plan_per / per_ray:.1f}x the raw cast")
     for ext in (".csv", ".parquet"):
         per = (t[ext] - t[f"o5{ext}"]) / dn
         print(f"    path generate -o {ext:8s}: {t[ext]:.3f} s, marginal {per * 1e6:6.2f} us per point = "

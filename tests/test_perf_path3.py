@@ -449,3 +449,92 @@ def test_compiled_words_nan_inf_and_unsigned_zero():
         got = compiled_words([x], [d], ["X"], np.zeros(len(x), np.uint8), [""], np.zeros(len(x), np.uint8), [""])
         want = b"".join(b"X" + bytes(r[r != 0]) + b"\n" for r in fixed_block(x, d, nan="nan", signed_zero=False))
         assert got == want
+
+
+def _pandas_columns(text):
+    import pandas as pd
+
+    df = pd.read_csv(io.StringIO(text))
+    out = {}
+    for c in df.columns:
+        out[str(c).strip()] = df[c].to_numpy() if str(c).strip() == "tool_footprint" else \
+            pd.to_numeric(df[c]).to_numpy().astype(float)
+    return out
+
+
+@needs_c
+def test_compiled_csv_reader_reads_what_pandas_reads(tmp_path):
+    """The trajectory CSVs path generate writes (with tool columns, NaN fields, signed zeros): the compiled
+    reader's columns are pandas' bit for bit; read_trajectory gives the same trajectory either way."""
+    from finplan.planning import plan
+    from finplan.program import poses, read_trajectory
+    from finplan.recipe import load_recipe
+
+    for name in ("die-hilbert5.yaml", "die-stl-hilbert.yaml", "violin-nurbs.yaml"):
+        tr = plan(load_recipe(os.path.join(RECIPES, name))).trajectory
+        text = b"".join(poses.csv_chunks(tr)).decode("ascii")
+        lines = text.splitlines(keepends=True)
+        lines[3] = lines[3].replace(lines[3].split(",")[9], "", 1)  # an empty field: NaN
+        lines[4] = "-0.000000," + lines[4].split(",", 1)[1]
+        text = "".join(lines)
+        fast = poses._csv_columns_compiled(text)
+        assert fast is not None
+        want = _pandas_columns(text)
+        got = {**fast[0], **fast[1]}
+        assert set(got) == set(want)
+        for c, w in want.items():
+            g = got[c]
+            if c == "tool_footprint":
+                assert list(g) == list(w)
+            else:
+                assert np.array_equal(g, w, equal_nan=True) and np.array_equal(np.signbit(g), np.signbit(w)), c
+    good = b"".join(poses.csv_chunks(tr)).decode("ascii")
+    (tmp_path / "t.csv").write_text(good)
+    a = read_trajectory(tmp_path / "t.csv")
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(poses, "_csv_columns_compiled", lambda text: None)
+        b = read_trajectory(tmp_path / "t.csv")
+    for field in ("t_s", "points_mm", "quats_wxyz", "feed_mm_s", "normals", "s_mm", "accel_mm_s2", "segment"):
+        assert np.array_equal(getattr(a, field), getattr(b, field)), field
+    assert a.meta == b.meta
+
+
+@needs_c
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_csv_reader_hands_anything_unusual_to_pandas(seed):
+    """Random edits of a small CSV: the compiled reader either reads exactly what pandas reads or declines."""
+    rng = np.random.default_rng(seed)
+    base = ["t_s,x_mm,y_mm,tool_footprint"] + [f"{i * 0.01:.6f},{rng.normal():.6f},{rng.normal() * 100:.6f},gaussian"
+                                               for i in range(50)]
+    edits = ["", " ", '"', "\r", "e5", "1e-3", ",", "--1", "+", ".", "1234567890123456.5", "nan", "inf", "\n", "x",
+             "+.5", "-.25", "7.", "flat", "0x10"]
+    declined = read = 0
+    for _ in range(300):
+        lines = list(base)
+        for _ in range(int(rng.integers(1, 3))):
+            i = int(rng.integers(0, len(lines)))
+            fields = lines[i].split(",")
+            j = int(rng.integers(0, len(fields)))
+            fields[j] = str(rng.choice(edits)) if rng.random() < 0.7 else fields[j] + str(rng.choice(edits))
+            lines[i] = ",".join(fields)
+        text = "\n".join(lines) + ("\n" if rng.random() < 0.8 else "")
+        from finplan.program import poses
+
+        fast = poses._csv_columns_compiled(text)
+        if fast is None:
+            declined += 1
+            continue
+        try:
+            want = _pandas_columns(text)
+        except Exception:  # noqa: BLE001 - pandas refuses it: the compiled reader must have declined
+            raise AssertionError(f"the compiled reader read a text pandas refuses:\n{text}")
+        got = {**fast[0], **fast[1]}
+        assert set(got) == set(want), text
+        for c, w in want.items():
+            if c == "tool_footprint":
+                assert list(got[c]) == list(w), text
+            else:
+                assert np.array_equal(got[c], w, equal_nan=True), (c, text)
+                assert np.array_equal(np.signbit(got[c]), np.signbit(w)), (c, text)
+        read += 1
+    assert declined > 50 and read > 10  # both kinds met

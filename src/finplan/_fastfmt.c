@@ -562,6 +562,146 @@ done:
     return result;
 }
 
+/* ---- trajectory CSV in: rows of plain decimal numbers (finplan.program.poses.read_csv's fast path) ---- */
+
+/* parse_csv_numbers(text, start, ncols, numeric, out) -> rows read, or -1 where the text needs pandas.
+ * text: an ASCII str, read from byte start (after the header line); numeric: ncols bytes, 1 for a number
+ * column (else its text is checked and skipped); out: a writable float64 buffer of ncols x rows (one
+ * column after the other).  A number is [+-]?(digits[.digits] | .digits)
+ * of at most 15 digits, read as m / 10**k (one correctly rounded division: the float Python's float()
+ * and pandas read); an empty field is NaN.  A text column must hold one non-empty text on every row (NaN
+ * is written for it).  Anything else (quotes, spaces, '\r', exponents, longer numbers, a row of another
+ * length, a blank line, more rows than out holds, a text that changes) returns -1. */
+static PyObject *parse_csv_numbers(PyObject *Py_UNUSED(self), PyObject *args) {
+    PyObject *text;
+    Py_buffer numeric, out;
+    Py_ssize_t ncols, start;
+    if (!PyArg_ParseTuple(args, "Unny*w*", &text, &start, &ncols, &numeric, &out))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t text_len = 0;
+    const char *chars = NULL;
+    if (!PyUnicode_IS_ASCII(text)) {
+        PyErr_SetString(PyExc_ValueError, "parse_csv_numbers: the text must be ASCII");
+        goto done;
+    }
+    chars = (const char *)PyUnicode_DATA(text); /* an ASCII str's own bytes: no copy */
+    text_len = PyUnicode_GET_LENGTH(text);
+    if (ncols < 1 || numeric.len != ncols || out.len % (8 * ncols) || start < 0 || start > text_len) {
+        PyErr_SetString(PyExc_ValueError, "parse_csv_numbers: numeric must have ncols bytes, out whole rows, "
+                                          "start within the text");
+        goto done;
+    }
+    {
+        const unsigned char *b = (const unsigned char *)chars + start;
+        const unsigned char *isnum = (const unsigned char *)numeric.buf;
+        const Py_ssize_t len = text_len - start, max_rows = out.len / (8 * ncols);
+        double *v = (double *)out.buf;
+        Py_ssize_t pos = 0, row = 0;
+        int bad = 0;
+        Py_ssize_t *text_at = PyMem_Malloc(sizeof(Py_ssize_t) * 2 * (size_t)ncols);
+        if (!text_at) {
+            PyErr_NoMemory();
+            goto done;
+        }
+        Py_ssize_t *text_len = text_at + ncols;
+        for (Py_ssize_t c = 0; c < ncols; c++)
+            text_at[c] = -1;
+        Py_BEGIN_ALLOW_THREADS
+        while (pos < len && !bad) {
+            if (row >= max_rows) {
+                bad = 1;
+                break;
+            }
+            for (Py_ssize_t c = 0; c < ncols; c++) {
+                if (isnum[c]) {
+                    int negative = 0, sign = 0, d1 = 0, d2 = 0, dot = 0;
+                    uint64_t m = 0;
+                    if (pos < len && (b[pos] == '+' || b[pos] == '-')) {
+                        negative = b[pos] == '-';
+                        sign = 1;
+                        pos++;
+                    }
+                    while (pos < len && b[pos] >= '0' && b[pos] <= '9' && d1 <= FAST_DIGITS) {
+                        m = m * 10 + (uint64_t)(b[pos] - '0');
+                        d1++;
+                        pos++;
+                    }
+                    if (pos < len && b[pos] == '.') {
+                        dot = 1;
+                        pos++;
+                        while (pos < len && b[pos] >= '0' && b[pos] <= '9' && d1 + d2 <= FAST_DIGITS) {
+                            m = m * 10 + (uint64_t)(b[pos] - '0');
+                            d2++;
+                            pos++;
+                        }
+                    }
+                    double x;
+                    if (d1 + d2 == 0) {
+                        if (sign || dot) { /* a sign or a dot alone */
+                            bad = 1;
+                            break;
+                        }
+                        x = NAN; /* the empty field */
+                    } else if (d1 + d2 > FAST_DIGITS) {
+                        bad = 1;
+                        break;
+                    } else {
+                        x = (double)m / P10[d2];
+                        if (negative)
+                            x = -x;
+                    }
+                    v[c * max_rows + row] = x;
+                } else { /* a text column: the same non-empty text on every row, as the first row's */
+                    const Py_ssize_t at = pos;
+                    while (pos < len && b[pos] != ',' && b[pos] != '\n') {
+                        if (b[pos] == '"' || b[pos] == '\r' || b[pos] == ' ') {
+                            bad = 1;
+                            break;
+                        }
+                        pos++;
+                    }
+                    if (bad || pos == at) {
+                        bad = 1;
+                        break;
+                    }
+                    if (text_at[c] < 0) {
+                        text_at[c] = at;
+                        text_len[c] = pos - at;
+                    } else if (pos - at != text_len[c] || memcmp(b + at, b + text_at[c], (size_t)(pos - at))) {
+                        bad = 1;
+                        break;
+                    }
+                    v[c * max_rows + row] = NAN;
+                }
+                /* the field must end here: a comma before the next field, the row's end after the last */
+                if (c + 1 < ncols) {
+                    if (pos >= len || b[pos] != ',') {
+                        bad = 1;
+                        break;
+                    }
+                    pos++;
+                } else if (pos < len) {
+                    if (b[pos] != '\n') {
+                        bad = 1;
+                        break;
+                    }
+                    pos++;
+                }
+            }
+            if (!bad)
+                row++;
+        }
+        Py_END_ALLOW_THREADS
+        PyMem_Free(text_at);
+        result = PyLong_FromSsize_t(bad ? -1 : row);
+    }
+done:
+    PyBuffer_Release(&numeric);
+    PyBuffer_Release(&out);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"format_rows", (PyCFunction)(void (*)(void))format_rows, METH_VARARGS | METH_KEYWORDS,
      "format_rows(out, columns, decimals, tail, start, stop, sep=',', end=b'\\n', lead=b'', exact=False, style=0)\n"
@@ -576,6 +716,11 @@ static PyMethodDef methods[] = {
      "G-code lines of rows [start, stop): leads[lead_index[r]], then per float64 column words[c] and the value as\n"
      "'%.<d>f' (NaN as nan, no '-' on a value that rounds to zero), then tails[tail_index[r]] and a newline;\n"
      "lead_index and tail_index are uint8 arrays, leads, tails and words tuples of bytes."},
+    {"parse_csv_numbers", parse_csv_numbers, METH_VARARGS,
+     "parse_csv_numbers(text, start, ncols, numeric, out) -> rows read, or -1 where the text needs another reader\n\n"
+     "Rows of ncols comma-separated fields of the ASCII str text from start: plain decimal numbers of at most 15\n"
+     "digits (m / 10**k, the float Python reads) or empty (NaN) in the columns numeric marks, one constant text\n"
+     "in the others (NaN written), into the float64 buffer out (ncols x rows, column after column)."},
     {"scan_numbers", scan_numbers, METH_VARARGS,
      "scan_numbers(text, pos, value, stop, ok, slow) -> None\n\n"
      "For each letter at byte pos[i] (int64) of the ASCII text: the value of the number after it\n"

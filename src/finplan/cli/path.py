@@ -104,6 +104,9 @@ def stats(file: Path = typer.Argument(..., metavar="FILE",
         raise InputError(f"--footprint: must be gaussian or flat, got {footprint!r}")
     if footprint_mm is not None and not footprint_mm > 0:
         raise InputError(f"--footprint-mm: must be > 0, got {footprint_mm:g}")
+    from ..trajectory.heap import keep_freed_memory
+
+    keep_freed_memory()  # a one-shot command, as path generate
     if file.suffix.lower() in (".yaml", ".yml"):
         from ..planning import plan
         from ..recipe import load_recipe

@@ -331,24 +331,28 @@ def read_csv(path: str | os.PathLike[str]) -> "Trajectory":
     """Read a trajectory CSV written by :func:`write_csv` (or any file with the SPEC.md columns)."""
     import io
 
-    import pandas as pd
-
     text = read_text(path, "trajectory CSV")
-    try:
-        df = pd.read_csv(io.StringIO(text))
-    except Exception as exc:  # pandas raises several kinds on malformed text
-        raise FileInputError(f"{path}: not a readable CSV ({type(exc).__name__})") from None
-    cols = {}
-    text_cols = {}
-    for c in df.columns:
-        name = str(c).strip()
-        if name == "tool_footprint":
-            text_cols[name] = df[c].to_numpy()
-            continue
+    fast = _csv_columns_compiled(text)
+    if fast is not None:
+        cols, text_cols = fast
+    else:
+        import pandas as pd
+
         try:
-            cols[name] = pd.to_numeric(df[c]).to_numpy()
-        except (ValueError, TypeError):
-            raise FileInputError(f"{path}: column {c} must be numeric") from None
+            df = pd.read_csv(io.StringIO(text))
+        except Exception as exc:  # pandas raises several kinds on malformed text
+            raise FileInputError(f"{path}: not a readable CSV ({type(exc).__name__})") from None
+        cols = {}
+        text_cols = {}
+        for c in df.columns:
+            name = str(c).strip()
+            if name == "tool_footprint":
+                text_cols[name] = df[c].to_numpy()
+                continue
+            try:
+                cols[name] = pd.to_numeric(df[c]).to_numpy()
+            except (ValueError, TypeError):
+                raise FileInputError(f"{path}: column {c} must be numeric") from None
     meta: dict[str, Any] = {"source": str(path)}
     tool = _tool_from_columns({**cols, **text_cols}, str(path))
     if tool is not None:
@@ -357,6 +361,48 @@ def read_csv(path: str | os.PathLike[str]) -> "Trajectory":
         if name in cols:
             meta[key] = _constant(cols[name], name, str(path))
     return _from_columns(cols, meta, str(path))
+
+
+#: CSV columns read as text (the rest are numbers)
+_TEXT_COLUMNS = ("tool_footprint",)
+
+
+def _csv_columns_compiled(text: str) -> "tuple[dict[str, np.ndarray], dict[str, np.ndarray]] | None":
+    """The columns of a plain trajectory CSV (the kind :func:`write_csv` writes) read by the compiled
+    reader (``finplan._fastfmt.parse_csv_numbers``), or None for pandas to read it: anything beyond
+    comma-separated decimal numbers of at most 15 digits, empty fields (NaN) and one constant text
+    per text column (quotes, spaces, exponents, blank lines, repeated names, rows of another length)
+    goes to pandas, as does everything where the reader was not built.  The numbers are the floats
+    pandas reads (m / 10**k, correctly rounded, as its high-precision parser rounds these).
+    """
+    try:
+        from .._fastfmt import parse_csv_numbers
+    except ImportError:  # pragma: no cover - installed without a C compiler
+        return None
+    if not text.isascii():
+        return None
+    nl = text.find("\n")
+    if nl < 0:
+        return None
+    header = text[:nl]
+    if '"' in header or "\r" in header or not header.strip():
+        return None
+    names = [h.strip() for h in header.split(",")]
+    if len(names) < 2 or len(set(names)) != len(names) or not all(names):
+        return None
+    rows = text.count("\n", nl + 1) + (1 if len(text) > nl + 1 and not text.endswith("\n") else 0)
+    numeric = bytes(0 if n in _TEXT_COLUMNS else 1 for n in names)
+    out = np.empty((len(names), rows))  # column after column: each column a contiguous row of out
+    if parse_csv_numbers(text, nl + 1, len(names), numeric, out) != rows:
+        return None
+    cols, text_cols = {}, {}
+    first_row = text[nl + 1:text.find("\n", nl + 1) if rows > 1 else len(text)].split(",")
+    for i, name in enumerate(names):
+        if numeric[i]:
+            cols[name] = out[i]
+        else:  # one text down the file (checked by the reader): its first row's
+            text_cols[name] = np.full(rows, first_row[i], dtype=object)
+    return cols, text_cols
 
 
 def _tool_from_columns(cols: dict[str, np.ndarray], source: str) -> dict[str, Any] | None:
