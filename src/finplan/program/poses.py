@@ -391,6 +391,8 @@ def _csv_columns_compiled(text: str) -> "tuple[dict[str, np.ndarray], dict[str, 
     if len(names) < 2 or len(set(names)) != len(names) or not all(names):
         return None
     rows = text.count("\n", nl + 1) + (1 if len(text) > nl + 1 and not text.endswith("\n") else 0)
+    if rows * len(names) > len(text):  # each field takes a byte at least: not a well-formed table
+        return None
     numeric = bytes(0 if n in _TEXT_COLUMNS else 1 for n in names)
     out = np.empty((len(names), rows))  # column after column: each column a contiguous row of out
     if parse_csv_numbers(text, nl + 1, len(names), numeric, out) != rows:
