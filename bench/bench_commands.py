@@ -33,6 +33,8 @@ before and after.
    ``program_move_arrays`` (the one reader, ``gcode_read.move_arrays``) against
    the separate array reader it replaced and the block-by-block reader before
    that (both kept in tests/_gcode_old_reader.py, the same results).
+5. ``finplan path stats o8.csv`` against reading the file in-process (and pandas' ``read_csv`` of it)
+   and the statistics alone.
 """
 
 from __future__ import annotations
@@ -257,6 +259,32 @@ def bench_gcode_reader(tmp: Path, repeat: int) -> None:
           f"{t['blocks']:.3f} s = {t['blocks'] / t['arrays']:.1f}x slower")
 
 
+def bench_stats_of_a_file(tmp: Path, repeat: int) -> None:
+    """``finplan path stats o8.csv``: the command against reading the file in this process (the compiled
+    reader, and pandas' ``read_csv`` of the same text) and the statistics alone."""
+    import io
+    import warnings
+
+    import pandas as pd
+
+    from finplan.fileio import read_text
+    from finplan.metrics import path_stats
+    from finplan.program import read_trajectory
+
+    warnings.simplefilter("ignore")
+    csv = tmp / "o8.csv"
+    tr = read_trajectory(csv)
+    fns = {"cmd": lambda: run(finplan_exe() + ["path", "stats", str(csv)]),
+           "read": lambda: read_trajectory(csv),
+           "pandas": lambda: pd.read_csv(io.StringIO(read_text(csv))),
+           "stats": lambda: path_stats(tr, None, None, None)}
+    t = best_of_each(fns, repeat)
+    print(f"[5] finplan path stats o8.csv ({csv.stat().st_size / 1e6:.0f} MB): {t['cmd']:.3f} s; in this process "
+          f"read_trajectory {t['read']:.3f} s (pandas' read_csv of the same text alone {t['pandas']:.3f} s = "
+          f"{t['pandas'] / t['read']:.1f}x), the statistics {t['stats']:.3f} s; the command less both "
+          f"{t['cmd'] - t['read'] - t['stats']:.3f} s (start-up and imports)")
+
+
 def bench_startup(repeat: int) -> None:
     reps = max(10, 3 * repeat)
     t = best_of_each({"typer": lambda: run([sys.executable, "-c", "import typer"]),
@@ -278,6 +306,7 @@ def main() -> None:
         bench_marginal_nurbs(res, 512 if args.quick else 2048, repeat)
         bench_marginal_stl(Path(tmp), repeat)
         bench_gcode_reader(Path(tmp), repeat)
+        bench_stats_of_a_file(Path(tmp), repeat)
     bench_startup(repeat)
     print(f"machine: {load()} (after)")
 
