@@ -206,6 +206,40 @@ static inline int put_int(char *dst, int64_t v) {
     return put_uint(dst, (uint64_t)v);
 }
 
+/* column i of `columns` as a 1-D buffer of 8-byte items, float64 (want_float) or int64, of at least `rows`
+ * rows, into *view (*held set once it must be released); 0, or -1 with the error set */
+static int column_view(const char *fn, PyObject *columns, Py_ssize_t i, int want_float, Py_ssize_t rows,
+                       Py_buffer *view, int *held) {
+    if (PyObject_GetBuffer(PyTuple_GET_ITEM(columns, i), view, PyBUF_STRIDES | PyBUF_FORMAT) < 0)
+        return -1;
+    *held = 1;
+    const char *f = view->format ? view->format : "B";
+    if (*f == '<' || *f == '=' || *f == '@')
+        f++;
+    int ok = view->itemsize == 8 && f[1] == 0 && (want_float ? f[0] == 'd' : (f[0] == 'q' || f[0] == 'l'));
+    if (!ok) {
+        PyErr_Format(PyExc_TypeError, "%s: column %zd must be %s", fn, i, want_float ? "float64" : "int64");
+        return -1;
+    }
+    if (view->ndim != 1 || view->shape[0] < rows) {
+        PyErr_Format(PyExc_ValueError, "%s: column %zd must be 1-D with at least %zd rows", fn, i, rows);
+        return -1;
+    }
+    return 0;
+}
+
+/* decimals[i] as an int in lo..MAX_DECIMALS; 0, or -1 with the error set */
+static int decimals_at(const char *fn, PyObject *decimals, Py_ssize_t i, long lo, long *dec) {
+    *dec = PyLong_AsLong(PyTuple_GET_ITEM(decimals, i));
+    if (*dec == -1 && PyErr_Occurred())
+        return -1;
+    if (*dec < lo || *dec > MAX_DECIMALS) {
+        PyErr_Format(PyExc_ValueError, "%s: decimals must be %ld..%d, got %ld", fn, lo, MAX_DECIMALS, *dec);
+        return -1;
+    }
+    return 0;
+}
+
 static PyObject *format_rows(PyObject *Py_UNUSED(self), PyObject *args, PyObject *kwargs) {
     static char *kwlist[] = {"out", "columns", "decimals", "tail", "start", "stop", "sep", "end", "lead", "exact",
                              "style", NULL};
@@ -247,35 +281,16 @@ static PyObject *format_rows(PyObject *Py_UNUSED(self), PyObject *args, PyObject
         goto done;
     }
     for (Py_ssize_t i = 0; i < ncol; i++) {
-        long dec = PyLong_AsLong(PyTuple_GET_ITEM(decimals, i));
-        if (dec == -1 && PyErr_Occurred())
+        long dec;
+        int held = 0;
+        if (decimals_at("format_rows", decimals, i, -1, &dec) < 0)
             goto done;
-        if (dec > MAX_DECIMALS) {
-            PyErr_Format(PyExc_ValueError, "format_rows: decimals must be at most %d, got %ld", MAX_DECIMALS, dec);
+        int failed = column_view("format_rows", columns, i, dec >= 0, stop, &views[i], &held);
+        nviews += held;
+        if (failed)
             goto done;
-        }
-        if (PyObject_GetBuffer(PyTuple_GET_ITEM(columns, i), &views[i], PyBUF_STRIDES | PyBUF_FORMAT) < 0)
-            goto done;
-        nviews++;
-        const char *f = views[i].format ? views[i].format : "B";
-        if (*f == '<' || *f == '=' || *f == '@')
-            f++;
-        int is_float = (f[0] == 'd' && f[1] == 0 && views[i].itemsize == 8);
-        int is_int = ((f[0] == 'q' || f[0] == 'l') && f[1] == 0 && views[i].itemsize == 8);
-        if (dec >= 0 ? !is_float : !is_int) {
-            PyErr_Format(PyExc_TypeError, "format_rows: column %zd must be %s", i, dec >= 0 ? "float64" : "int64");
-            goto done;
-        }
-        if (views[i].ndim != 1) {
-            PyErr_Format(PyExc_ValueError, "format_rows: column %zd must be 1-D", i);
-            goto done;
-        }
-        if (views[i].shape[0] < stop) {
-            PyErr_Format(PyExc_ValueError, "format_rows: column %zd has %zd rows, stop is %zd", i, views[i].shape[0], stop);
-            goto done;
-        }
         strides[i] = views[i].strides[0];
-        kinds[i] = (int)(dec >= 0 ? dec : -1);
+        kinds[i] = (int)dec;
     }
     if (start < 0 || stop < start) {
         PyErr_SetString(PyExc_ValueError, "format_rows: needs 0 <= start <= stop");
@@ -419,23 +434,14 @@ static PyObject *format_words(PyObject *Py_UNUSED(self), PyObject *args) {
         goto done;
     }
     for (Py_ssize_t i = 0; i < ncol; i++) {
-        long dec = PyLong_AsLong(PyTuple_GET_ITEM(decimals, i));
-        if (dec == -1 && PyErr_Occurred())
+        long dec;
+        int held = 0;
+        if (decimals_at("format_words", decimals, i, 0, &dec) < 0)
             goto done;
-        if (dec < 0 || dec > MAX_DECIMALS) {
-            PyErr_Format(PyExc_ValueError, "format_words: decimals must be 0..%d, got %ld", MAX_DECIMALS, dec);
+        int failed = column_view("format_words", columns, i, 1, stop, &views[i], &held);
+        nviews += held;
+        if (failed)
             goto done;
-        }
-        if (PyObject_GetBuffer(PyTuple_GET_ITEM(columns, i), &views[i], PyBUF_STRIDES | PyBUF_FORMAT) < 0)
-            goto done;
-        nviews++;
-        const char *f = views[i].format ? views[i].format : "B";
-        if (*f == '<' || *f == '=' || *f == '@')
-            f++;
-        if (!(f[0] == 'd' && f[1] == 0 && views[i].itemsize == 8) || views[i].ndim != 1 || views[i].shape[0] < stop) {
-            PyErr_Format(PyExc_ValueError, "format_words: column %zd must be 1-D float64 with at least %zd rows", i, stop);
-            goto done;
-        }
         strides[i] = views[i].strides[0];
         decs[i] = (int)dec;
     }
