@@ -200,11 +200,14 @@ def test_sensor_noise_drawn_by_the_compiled_loop_is_numpys(scale):
         assert a.random() == b.random()
 
 
-@pytest.mark.parametrize("sigma_mm, dist_mm", [(19.0, 0.0), (19.0, 30.0), (2.5, 1.0), (0.4, 0.2)])
-def test_rows_replayed_without_the_per_cell_search_are_the_same_bits(sigma_mm, dist_mm, monkeypatch):
-    """roughness._pass_kernel's rows of one bracket (FAST_ROWS) against every cell searched: the same
-    heights bit for bit, for a footprint much wider than the patch (seed 001) and narrower ones; and within
-    1e-9 um of the reference kernel (every cell, binary search, exp of r^2)."""
+@pytest.mark.parametrize("sigma_mm, dist_mm, sa_um", [(19.0, 0.0, 0.8), (19.0, 30.0, 0.8), (2.5, 1.0, 0.8),
+                                                     (0.4, 0.2, 0.8), (1.0, 0.1, 10.0), (2.5, 0.0, 0.05)])
+def test_rows_replayed_without_the_per_cell_search_are_the_same_bits(sigma_mm, dist_mm, sa_um, monkeypatch):
+    """roughness._pass_kernel's fast rows (FAST_ROWS: one bracket for the whole row, every cell beyond the
+    bearing table, or brackets walked from cell to cell) against every cell searched: the same heights bit
+    for bit, for a footprint much wider than the patch (seed 001), narrower ones (seed 000, 004: a smooth
+    surface under a high pressure); and within 1e-9 um of the reference kernel (every cell, binary search,
+    exp of r^2)."""
     from finplan.sim import roughness as R
     from finplan.sim.removal import Footprint, RemovalSamples
     from finplan.sim.spec import RemovalSpec
@@ -216,7 +219,7 @@ def test_rows_replayed_without_the_per_cell_search_are_the_same_bits(sigma_mm, d
     s = RemovalSamples(np.column_stack([x, y]), rng.uniform(10.0, 30.0, m), np.full(m, 20000.0),
                        np.full(m, 0.05), np.column_stack([np.ones(m), np.zeros(m)]), np.full(m, 1.25))
     fp = Footprint("gaussian", sigma_mm, 3.0 * sigma_mm, 4.0 * sigma_mm)
-    spec = RemovalSpec(patch_mm=0.3, resolution_um=5, sa_um=0.8, scratch_depth_um=0.1)
+    spec = RemovalSpec(patch_mm=0.3, resolution_um=5, sa_um=sa_um, scratch_depth_um=0.1)
     monkeypatch.setattr(R, "PATCH_THREAD_WORK", 10 ** 18)
     fast = R.process_patch(s, fp, spec, (0.0, 0.0), np.random.default_rng(4))
     monkeypatch.setattr(R, "FAST_ROWS", False)
@@ -224,7 +227,7 @@ def test_rows_replayed_without_the_per_cell_search_are_the_same_bits(sigma_mm, d
     ref = R.process_patch(s, fp, spec, (0.0, 0.0), np.random.default_rng(4), reference=True)
     assert fast.passes == slow.passes > 3
     assert np.array_equal(fast.after_um, slow.after_um) and not np.array_equal(fast.after_um, fast.before_um)
-    assert np.abs(fast.after_um - ref.after_um).max() <= 1e-9
+    assert np.abs(fast.after_um - ref.after_um).max() <= 1e-9 * max(1.0, sa_um)
 
 
 def test_removal_map_convolution_with_two_fft_threads_is_the_same_bits(monkeypatch):

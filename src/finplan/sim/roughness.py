@@ -256,10 +256,13 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
     factor times the largest column factor): a cell at or below that floor (lowered by ``floor_rel`` of
     1 + its magnitude, far more than the rounding) is not over its level and is skipped before its level
     is computed; the others take the same arithmetic as before (the same heights).  With ``fast_rows``, a
-    row whose lowest pressure (row factor times the smallest column factor) has the bracket of its peak
-    pressure, and whose two ends lie inside the footprint, has every cell in that bracket and inside:
-    it is replayed without the per-cell search and branch-free (a wide footprint over a small patch,
-    seed 001's 76 mm pad over 0.5 mm: 2.7x faster), the same arithmetic, the same heights.
+    row whose two ends lie inside the footprint has every cell inside, with a pressure between the row's
+    lowest (row factor times the smallest column factor) and its peak; it is replayed without the lookup
+    table's per-cell search and branch-free when every cell is beyond the bearing table (the lowest
+    pressure reaches its top: seed 004), when the lowest pressure has the peak's bracket (every cell has
+    it: a wide footprint over a small patch, seed 001's 76 mm pad over 0.5 mm, 2.7x faster), or when the
+    row spans few brackets and half its cells are above its lowest level (each cell's bracket walked from
+    its neighbour's: seed 000): the same arithmetic, the same heights.
     """
     ny, nx = h.shape
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
@@ -316,35 +319,66 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
                 while p_tab[hi] < p_peak:
                     hi += 1
                 floor = hc_tab[hi - 1] + (p_peak - p_tab[hi - 1]) * slope[hi - 1]
-            if (fast_rows and code == 0 and p_peak < p_top and dx0 * dx0 + dy * dy <= r2max
-                    and dx1 * dx1 + dy * dy <= r2max):
-                # the row's lowest pressure: if it has the peak's bracket, every cell of the row has it (the
-                # bracket rises with the pressure, and gy[i] gx[j] lies between the two), and every cell is
-                # inside the footprint (its ends are): the same arithmetic without the per-cell search,
-                # branch-free (a cell at or below its level keeps its height)
-                p_low = gy[i] * gmn
-                b = int(p_low * inv_dp) - 1
-                if b < 0:
-                    b = 0
-                elif b > b_last:
-                    b = b_last
-                hl = lut[b]
-                while p_tab[hl] < p_low:
-                    hl += 1
-                if hl == hi:
-                    gyi = gy[i]
-                    hc0 = hc_tab[hi - 1]
-                    p0 = p_tab[hi - 1]
-                    sl = slope[hi - 1]
+            floor -= floor_rel * (1.0 + abs(floor))
+            if fast_rows and code == 0 and dx0 * dx0 + dy * dy <= r2max and dx1 * dx1 + dy * dy <= r2max:
+                # every cell of the row inside the footprint (its ends are), its pressure gy[i] gx[j] between
+                # the row's lowest (gy[i] times the smallest column factor) and its peak: rows whose cells all
+                # take one branch of the contact level, or whose brackets change slowly along the row, are
+                # replayed without the lookup table's per-cell search and branch-free (a cell at or below its
+                # level keeps its height): the same arithmetic
+                gyi = gy[i]
+                p_low = gyi * gmn
+                if p_low >= p_top:  # every cell beyond the bearing table: the level below the lowest point
                     for j in range(j0, j1 + 1):
-                        hc = hc0 + (gyi * gx[j] - p0) * sl
+                        pn = gyi * gx[j]
+                        hc = mean_h - pn * 1000.0 / k_pad
                         hv = h[i, j]
                         over = hv - hc
                         dh = rate * over
                         cut = dh if dh < over else over
                         h[i, j] = hv - cut if over > 0.0 else hv
                     continue
-            floor -= floor_rel * (1.0 + abs(floor))
+                if p_peak < p_top:
+                    b = int(p_low * inv_dp) - 1
+                    if b < 0:
+                        b = 0
+                    elif b > b_last:
+                        b = b_last
+                    hl = lut[b]
+                    while p_tab[hl] < p_low:
+                        hl += 1
+                    if hl == hi:  # one bracket for the whole row (the bracket rises with the pressure)
+                        hc0 = hc_tab[hi - 1]
+                        p0 = p_tab[hi - 1]
+                        sl = slope[hi - 1]
+                        for j in range(j0, j1 + 1):
+                            hc = hc0 + (gyi * gx[j] - p0) * sl
+                            hv = h[i, j]
+                            over = hv - hc
+                            dh = rate * over
+                            cut = dh if dh < over else over
+                            h[i, j] = hv - cut if over > 0.0 else hv
+                        continue
+                    busy = 0  # the cells above the row's lowest level (the others the search skips)
+                    for j in range(j0, j1 + 1):
+                        busy += 1 if h[i, j] > floor else 0
+                    if 4 * (hi - hl) <= j1 - j0 + 1 and 2 * busy >= j1 - j0 + 1:
+                        # a few brackets: each cell's walked from its neighbour's (the first level from 1 on
+                        # whose pressure reaches pn: the one the lookup table and the binary search find)
+                        hw = hi
+                        for j in range(j0, j1 + 1):
+                            pn = gyi * gx[j]
+                            while p_tab[hw] < pn:
+                                hw += 1
+                            while hw > 1 and p_tab[hw - 1] >= pn:
+                                hw -= 1
+                            hc = hc_tab[hw - 1] + (pn - p_tab[hw - 1]) * slope[hw - 1]
+                            hv = h[i, j]
+                            over = hv - hc
+                            dh = rate * over
+                            cut = dh if dh < over else over
+                            h[i, j] = hv - cut if over > 0.0 else hv
+                        continue
             for j in range(j0, j1 + 1):
                 if h[i, j] <= floor:
                     continue
@@ -567,8 +601,8 @@ def process_patch(samples, fp, removal, center_mm: tuple[float, float], rng: np.
                        max(rx, ry), rx, ry)
 
 
-#: :func:`_pass_kernel` replays a row whose cells all share one bracket of the bearing table without the
-#: per-cell search (the same heights; False: every cell searched, as the tests compare)
+#: :func:`_pass_kernel` replays the rows it can without the lookup table's per-cell search (the same
+#: heights; False: every cell searched, as the tests compare)
 FAST_ROWS = True
 
 
