@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import Any
 
 #: mallopt parameters (glibc's malloc.h)
 _M_TRIM_THRESHOLD = -1
@@ -65,16 +66,22 @@ def keep_freed_memory() -> bool:
     return _done
 
 
-def _small_pages() -> None:
-    """numpy's huge-page advice off for this process, unless ``NUMPY_MADVISE_HUGEPAGE`` chose it."""
-    if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
-        return
+def hugepage_switch() -> Any:
+    """numpy's switch of ``madvise(MADV_HUGEPAGE)`` on its large arrays (``switch(flag) -> previous``;
+    None where this numpy has none)."""
     for name in ("numpy._core.multiarray", "numpy.core.multiarray"):
         try:
             mod = __import__(name, fromlist=["_set_madvise_hugepage"])
         except ImportError:  # pragma: no cover - the other numpy layout
             continue
-        switch = getattr(mod, "_set_madvise_hugepage", None)
-        if switch is not None:
-            switch(False)
-            return
+        fn = getattr(mod, "_set_madvise_hugepage", None)
+        if fn is not None:
+            return fn
+    return None  # pragma: no cover
+
+
+def _small_pages() -> None:
+    """numpy's huge-page advice off for this process, unless ``NUMPY_MADVISE_HUGEPAGE`` chose it."""
+    switch = None if "NUMPY_MADVISE_HUGEPAGE" in os.environ else hugepage_switch()
+    if switch is not None:
+        switch(False)
