@@ -267,3 +267,27 @@ def test_helper_threads_only_where_a_cpu_is_free(monkeypatch):
     monkeypatch.delenv("FINPLAN_SIM_THREADS")
     monkeypatch.setattr(multiprocessing, "parent_process", lambda: object())  # as in a pool's worker
     assert pages.helper_cpus() == 1
+
+
+@pytest.mark.parametrize("block", [3, 64, 4096])
+def test_trace_values_repeated_from_the_row_above_are_savetxts_bytes(block, monkeypatch):
+    """A value with the bits of the one above it in its column takes its text copied (tracefmt): runs of
+    equal values, of ties left to Python's %, of NaN, of 0.0 and -0.0 alternating, through block ends."""
+    import io
+
+    from finplan.sim import tracefmt
+
+    monkeypatch.setattr(tracefmt, "BLOCK_ROWS", block)
+    rng = np.random.default_rng(block)
+    n = 3000
+    runs = np.repeat(rng.normal(0.0, 30.0, n // 25), 25)[:n]
+    ties = np.repeat(np.array([0.5, 2.5e-7, 123456789.5, 1e23, -0.5, 7.0]), n // 6 + 1)[:n]
+    zeros = np.where(np.arange(n) % 3 == 0, -0.0, 0.0)
+    nans = np.where(np.arange(n) % 50 < 25, math.nan, -math.inf)
+    steps = np.where(np.arange(n) < n // 2, 5.0, -20.0)
+    cols = [np.arange(n) * 0.00025, runs, ties, zeros, nans, steps, rng.normal(0.0, 1.0, n)]
+    got = bytes(tracefmt.format_columns(cols, 9, header="h\n"))
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack(cols), fmt="%.9g", delimiter=",")
+    assert got == ("h\n" + buf.getvalue()).encode("ascii")
+    assert tracefmt.format_rows(np.column_stack(cols), 9) == buf.getvalue()

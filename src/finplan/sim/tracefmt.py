@@ -90,7 +90,8 @@ def _format_rows(data, bits, precision, delim, newline, pairs, out, tie_idx, tie
     ``bits`` is ``data`` viewed as uint64 (the binary exponent read from it, not by frexp).
 
     A value left out (a possible rounding tie, or a scale beyond 10^22) takes no bytes; its flat index and
-    the output position where its text belongs are recorded in tie_idx, tie_pos.
+    the output position where its text belongs are recorded in tie_idx, tie_pos.  A value with the bits of
+    the one above it in its column (formatted here) takes that one's text, copied.
     """
     p10 = np.empty(23)
     p10[0] = 1.0
@@ -102,9 +103,28 @@ def _format_rows(data, bits, precision, delim, newline, pairs, out, tie_idx, tie
     n, ncol = data.shape
     pos = 0
     nt = 0
+    # each column's last value formatted here (its bits, where its text starts and its length): a value
+    # with the same bits as the one above it takes the same text, copied (a command, a notch frequency, a
+    # coordinate of a straight stretch repeat from row to row)
+    last_bits = np.zeros(ncol, dtype=np.uint64)
+    last_pos = np.full(ncol, -1, dtype=np.int64)
+    last_len = np.zeros(ncol, dtype=np.int64)
     for i in range(n):
         for jc in range(ncol):
             x = data[i, jc]
+            xb = bits[i, jc]
+            if last_pos[jc] >= 0 and xb == last_bits[jc]:
+                src = last_pos[jc]
+                ln = last_len[jc]
+                for q in range(ln):
+                    out[pos + q] = out[src + q]
+                last_pos[jc] = pos
+                pos += ln
+                out[pos] = newline if jc == ncol - 1 else delim
+                pos += 1
+                continue
+            start = pos
+            nt0 = nt
             if x != x:
                 out[pos] = 110
                 out[pos + 1] = 97
@@ -201,6 +221,12 @@ def _format_rows(data, bits, precision, delim, newline, pairs, out, tie_idx, tie
                             out[pos] = 48 + (ae // 10) % 10
                             out[pos + 1] = 48 + ae % 10
                             pos += 2
+            if nt == nt0:  # formatted here (not left to Python): the next equal value copies it
+                last_bits[jc] = xb
+                last_pos[jc] = start
+                last_len[jc] = pos - start
+            else:
+                last_pos[jc] = -1
             out[pos] = newline if jc == ncol - 1 else delim
             pos += 1
     return pos, nt
