@@ -4,7 +4,16 @@
   (:func:`finplan.sim.roughness.patch_sample_s`): its Sa, Sq and Ra stay within 1e-4 (relative) of the
   step-by-step replay (one sample per control step, the reference), and within 1e-4 of the figures the
   0.05 s samples gave (recorded before this pass); every other shipped recipe keeps 0.05 s (the same bits);
-- the patch's passes replayed in two bands of rows by two threads give the heights of one thread, bit for bit.
+- the patch's passes replayed in two bands of rows by two threads give the heights of one thread, bit for bit;
+- the patch's fast rows (no per-cell search: one bracket, beyond the table, brackets walked) are the bits of
+  every cell searched, and within 1e-9 um of the reference kernel;
+- trace.csv formatted by two threads, and with values repeated from the row above copied, is the bytes of
+  one thread and of numpy.savetxt;
+- the force loop's output made present by a second thread (sim.pages.Prefault) changes no value;
+- the sensor noise drawn by a compiled loop (sim.noise) is rng.normal's, with the generator left in the
+  same state;
+- the removal map's FFTs on two threads give the same map;
+- helper threads only where a CPU is free (not in a campaign's pool workers, not with FINPLAN_SIM_THREADS=1).
 """
 
 from __future__ import annotations
