@@ -77,16 +77,11 @@ def _contact_steps(t_s: np.ndarray, cmd_n: np.ndarray, t_contact_s: float) -> "s
 
 
 def _hugepage_switch() -> Any:
-    """numpy's switch of ``madvise(MADV_HUGEPAGE)`` on its large arrays (None where this numpy has none)."""
-    for name in ("numpy._core.multiarray", "numpy.core.multiarray"):
-        try:
-            mod = __import__(name, fromlist=["_set_madvise_hugepage"])
-        except ImportError:  # pragma: no cover - the other numpy layout
-            continue
-        fn = getattr(mod, "_set_madvise_hugepage", None)
-        if fn is not None:
-            return fn
-    return None  # pragma: no cover
+    """numpy's switch of ``madvise(MADV_HUGEPAGE)`` on its large arrays (None where this numpy has none):
+    :func:`finplan.trajectory.heap.hugepage_switch`, the one the one-shot commands use."""
+    from ..trajectory.heap import hugepage_switch
+
+    return hugepage_switch()
 
 
 @contextlib.contextmanager
