@@ -538,3 +538,41 @@ def test_compiled_csv_reader_hands_anything_unusual_to_pandas(seed):
                 assert np.array_equal(np.signbit(got[c]), np.signbit(w)), (c, text)
         read += 1
     assert declined > 50 and read > 10  # both kinds met
+
+
+def test_feed_lines_colour_each_segment_as_a_line_collection_would():
+    """The picture's path: one polyline per colour, each segment's colour the one
+    LineCollection(seg, cmap, norm).set_array(values) gives it (NaN values not drawn)."""
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import Normalize
+
+    from finplan.plots.path import _feed_cmap, _feed_lines
+
+    rng = np.random.default_rng(2)
+    n = 5000
+    pts = np.cumsum(rng.normal(size=(n + 1, 2)), axis=0)
+    seg = np.stack([pts[:-1], pts[1:]], axis=1)
+    values = rng.uniform(0, 12, n)
+    values[[0, 10, 4999]] = [0.0, 12.0, np.nan]
+    cmap, norm = _feed_cmap(), Normalize(vmin=0.0, vmax=12.0)
+    ref = LineCollection(seg, cmap=cmap, norm=norm)
+    ref.set_array(values)
+    want = ref.to_rgba(values)
+    lc = _feed_lines(seg, values, cmap, norm, 1.0)
+    colours = lc.get_colors()
+    drawn = {}
+    for line, colour in zip(lc.get_segments(), colours):
+        pairs = line[np.isfinite(line[:, 0])].reshape(-1, 2, 2)
+        for a, b in pairs:
+            drawn[(tuple(a), tuple(b))] = tuple(colour)
+    assert len(lc.get_segments()) <= cmap.N
+    for i in range(n):
+        key = (tuple(seg[i, 0]), tuple(seg[i, 1]))
+        if np.isnan(values[i]):
+            assert key not in drawn
+        else:
+            assert drawn[key] == tuple(want[i])

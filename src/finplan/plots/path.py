@@ -138,13 +138,42 @@ def path_layout(points_mm: np.ndarray, length_mm: float, dpi: float = DPI) -> Pa
     return PathLayout(spacing, width, main_h + _TITLES_IN, dpi, float(spacing_px), lw, zoom)
 
 
+def _feed_lines(seg: np.ndarray, values: np.ndarray, cmap: Any, norm: Any, lw: float) -> Any:
+    """The segments ``seg`` (n, 2, 2) coloured by ``values`` (n,) through ``norm`` and ``cmap``, as a
+    LineCollection of one polyline per colour (its segments apart, split by NaN vertices).
+
+    The colours are the ones ``LineCollection(seg, cmap=cmap, norm=norm).set_array(values)`` gives
+    (the colormap's own table index of each value, as ``Colormap.__call__`` takes it), but matplotlib
+    makes one Path per polyline: at most ``cmap.N`` of them instead of one per segment (167,000 for
+    the order-8 die's 200,000 drawn samples: 1.2 s of the picture's 1.3 s).
+    """
+    from matplotlib.collections import LineCollection
+
+    x = np.ma.filled(np.ma.asarray(norm(values), dtype=float), np.nan) * cmap.N
+    x[x == cmap.N] = cmap.N - 1
+    good = np.isfinite(x)  # NaN takes the colormap's "bad" colour: transparent, nothing drawn
+    idx = np.clip(x[good], -1, cmap.N).astype(int)
+    seg = seg[good]
+    order = np.argsort(idx, kind="stable")
+    idx, seg = idx[order], seg[order]
+    starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]]) if len(idx) else np.zeros(0, np.int64)
+    ends = np.r_[starts[1:], len(idx)]
+    lines, colours = [], []
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        v = np.full((b - a, 3, 2), np.nan)  # each segment's two ends, then a break
+        v[:, :2] = seg[a:b]
+        lines.append(v.reshape(-1, 2)[:-1])
+        colours.append(int(idx[a]))
+    # an index below 0 or at cmap.N is the colormap's under/over colour, as it would be for a value
+    return LineCollection(lines, colors=cmap(np.array(colours, dtype=int)) if colours else None, linewidths=lw)
+
+
 def path_figure(plan: "Plan") -> Any:
     """A matplotlib Figure: top view of the path over the surface's height map, coloured by feed.
 
     With a dense path a second panel zooms on a few passes (see :func:`path_layout`).
     """
     plt = pyplot()
-    from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle, Rectangle
@@ -173,9 +202,7 @@ def path_figure(plan: "Plan") -> Any:
             inside = ((seg[:, :, 0].max(axis=1) >= x0) & (seg[:, :, 0].min(axis=1) <= x1)
                       & (seg[:, :, 1].max(axis=1) >= y0) & (seg[:, :, 1].min(axis=1) <= y1))
             lines, lw = seg[inside], MAX_LW_PT * 1.5
-        lc = LineCollection(lines, cmap=cmap, norm=norm, linewidths=lw)
-        lc.set_array(fseg if k == 0 else fseg[inside])
-        ax.add_collection(lc)
+        ax.add_collection(_feed_lines(lines, fseg if k == 0 else fseg[inside], cmap, norm, lw))
         ax.plot(p[0, 0], p[0, 1], marker="^", color="tab:green", ms=8, mec="k", ls="none")
         ax.plot(p[-1, 0], p[-1, 1], marker="s", color="tab:red", ms=7, mec="k", ls="none")
         ax.set_aspect("equal")
