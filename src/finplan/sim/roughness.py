@@ -503,9 +503,11 @@ def patch_sample_s(removal, diameter_mm: float, v_max_mm_s: float) -> float:
     level (:func:`_pass_kernel`); a long sample is an explicit Euler step of that decay.  Where even a
     sample of :data:`~finplan.sim.removal.SAMPLE_MAX_S` removes at most :data:`PATCH_SAMPLE_RATE` (a slow,
     light process: seed 004's 0.5 mm/s with a 1000 rpm, 10 mm pad removes 1.3e-4 per 0.05 s), the sample
-    may last until it reaches that rate, at most :data:`PATCH_SAMPLE_MAX_S`: the Euler step's error is of the
-    order of rate^2 / 2, below 1e-6 of the excess, and the samples' number (the patch's cost) falls with it.
-    Everywhere else it is SAMPLE_MAX_S, as for the removal map.
+    may last until it reaches that rate, at most :data:`PATCH_SAMPLE_MAX_S`: two samples of rate r merged
+    into one of 2 r leave the excess changed by r^2, below 1e-6 of it, and the samples' number (the patch's
+    cost) falls with their length (seed 004: Sa and Ra move by 2-4e-5, within 1e-4 of the replay with one
+    sample per control step, tests/test_perf_sim3.py).  Everywhere else it is SAMPLE_MAX_S, as for the
+    removal map.
 
     removal : the RemovalSpec; diameter_mm : the tool's; v_max_mm_s : the highest path speed of the run.
     """
