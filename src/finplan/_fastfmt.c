@@ -1,24 +1,29 @@
-/* finplan._fastfmt: rows of numeric columns as CSV text, byte for byte Python's '%.<d>f' % x.
+/* finplan._fastfmt: the text of finplan's large files, written and read by compiled loops.
  *
- * An optional compiled speed-up of finplan.program.fixedfmt (the numpy formatter, which stays the
- * reference and the fallback where this module was not built).  One call formats rows
- * [start, stop) of a set of 1-D columns into a caller's buffer, with the GIL released:
+ * An optional speed-up (setup.py builds it where a C compiler is found).  Each function has a Python
+ * reference that stays the fallback where this module was not built, and the tests compare the two
+ * byte for byte (tests/test_perf_path3.py).  Every loop runs with the GIL released, so callers may
+ * run several at once on threads.
  *
- *   format_rows(out, columns, decimals, tail, start, stop, sep, end, lead, exact, style) -> (next_row, used_bytes)
+ *   format_rows   rows of float64/int64 columns as CSV or JSON rows: '%.<d>f' % x (NaN the empty
+ *                 field), str(v) for int64, or repr(numpy.round(x, d) + 0.0) (style 1); reference:
+ *                 finplan.program.fixedfmt.fixed_column / int_block / repr_column through join_rows.
+ *   format_words  G-code G1 lines: letters, values as '%.<d>f' ('nan', no '-' on a rounded zero) and
+ *                 per-row leads and tails from small tables; reference: gcode._move_lines.
+ *   scan_numbers  the number after each G-code word's letter; reference: gcode_read._scan_chunk.
+ *   parse_csv_numbers  the numbers of a plain trajectory CSV; reference: pandas.read_csv.
  *
- * columns: 1-D float64 (format 'd') or int64 arrays (any stride), one value per row; decimals[i] >= 0 for a float
- * column, < 0 for an int64 one (written as str(v)).  tail: bytes appended to every row after the
- * last column and one more separator (nothing when empty).  Each row ends with `end`.  A row is
- * only started while the buffer has room for its longest possible text, so a call may stop early:
- * next_row says where to go on.
+ * A formatting call fills a caller's buffer and starts a row only while the buffer has room for its
+ * longest possible text, so it may stop early: the returned next row says where to go on.
  *
  * How the digits are exact.  For a finite x, p = |x| 10^d is one correctly rounded product
  * (10^d is exact for d <= 22), within half an ulp of the exact product.  While p < 2^52, q = rint(p)
  * is the correctly rounded integer of the exact product unless p's fraction lies within one ulp of
  * a half; those values, and values with p >= 2^52 or not finite, are written by the C library's
  * snprintf("%.*f"), which is exact (glibc converts the binary value in full precision and rounds
- * half to even, as Python's own formatter does).  NaN is the empty field (pandas' to_csv writes it
- * so).  A negative sign is kept on values that round to zero ("-0.000000"), as Python writes them.
+ * half to even, as Python's own formatter does).  A negative sign is kept on values that round to
+ * zero ("-0.000000"), as Python writes them.  Numbers read back are m / 10^k with m of at most 15
+ * digits: one correctly rounded division, the float Python's float() reads from the same text.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
