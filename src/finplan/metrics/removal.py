@@ -114,8 +114,6 @@ def dwell_map(tr: "Trajectory", footprint: str = "gaussian", size_mm: float = 1.
     footprint : "gaussian" (``size_mm`` = sigma) or "flat" (``size_mm`` = pad radius).
     spacing_mm : grid spacing (default sigma / 8, or R / 16).
     """
-    from scipy.signal import fftconvolve
-
     axes = plane_axes(tr.normals)
     uv = tr.points_mm @ axes[:2].T
     lo, hi = uv.min(axis=0), uv.max(axis=0)
@@ -142,7 +140,14 @@ def dwell_map(tr: "Trajectory", footprint: str = "gaussian", size_mm: float = 1.
     for dx, dy, ww in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay), (1, 1, ax * ay)):
         np.add.at(dwell, (np.clip(ix + dx, 0, shape[0] - 1), np.clip(iy + dy, 0, shape[1] - 1)), w * ww)
     k = footprint_kernel(footprint, size_mm, g)
-    depth = fftconvolve(dwell, k, mode="same")
+    if min(dwell.shape + k.shape) > 1:  # scipy.fft alone: fftconvolve's sums, without scipy.signal's 0.5 s import
+        from ..sim.removal import convolve_same
+
+        depth = convolve_same(dwell, k)
+    else:  # pragma: no cover - a map or kernel one cell wide (fftconvolve then skips that axis)
+        from scipy.signal import fftconvolve
+
+        depth = fftconvolve(dwell, k, mode="same")
     edge = 4.0 * size_mm if footprint == "gaussian" else size_mm
     xs = origin[0] + np.arange(shape[0]) * g
     ys = origin[1] + np.arange(shape[1]) * g
