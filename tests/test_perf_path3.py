@@ -576,3 +576,35 @@ def test_feed_lines_colour_each_segment_as_a_line_collection_would():
             assert key not in drawn
         else:
             assert drawn[key] == tuple(want[i])
+
+
+@needs_c
+def test_compiled_csv_reader_text_of_the_last_column_of_a_one_row_file():
+    from finplan.program import poses
+
+    for text in ("a,tool_footprint\n1.5,flat\n", "a,tool_footprint\n1.5,flat"):
+        cols, texts = poses._csv_columns_compiled(text)
+        assert list(texts["tool_footprint"]) == ["flat"] and cols["a"].tolist() == [1.5]
+
+
+def test_compiled_rows_threads_follow_the_helper_thread_rule(monkeypatch):
+    """threads=None: one thread with FINPLAN_SIM_THREADS=1 (or in a pool's worker), the same bytes either way."""
+    if not HAVE_COMPILED:
+        pytest.skip("finplan._fastfmt was not built")
+    from concurrent import futures
+
+    x = np.random.default_rng(4).normal(size=200_000)
+    want = b"".join(compiled_rows([(x, 6), (x, 3)], threads=1))
+    made = []
+    real = futures.ThreadPoolExecutor
+
+    class Counting(real):
+        def __init__(self, *a, **k):
+            made.append(1)
+            super().__init__(*a, **k)
+
+    monkeypatch.setattr(futures, "ThreadPoolExecutor", Counting)
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "1")
+    assert b"".join(compiled_rows([(x, 6), (x, 3)], chunk_bytes=1 << 16)) == want and not made
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
+    assert b"".join(compiled_rows([(x, 6), (x, 3)], chunk_bytes=1 << 16)) == want and made

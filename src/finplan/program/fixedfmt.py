@@ -339,8 +339,8 @@ def repr_column(x: np.ndarray, decimals: int, nan: str = "null") -> "np.ndarray 
 
 
 def compiled_rows(columns: Sequence[tuple[np.ndarray, "int | None"]], tail: str = "", sep: str = ",",
-                  end: str = "\n", chunk_bytes: int = COMPILED_CHUNK_BYTES, threads: int = 2, *, lead: str = "",
-                  style: str = "fixed"):
+                  end: str = "\n", chunk_bytes: int = COMPILED_CHUNK_BYTES, threads: "int | None" = None, *,
+                  lead: str = "", style: str = "fixed"):
     """The rows of ``columns`` as text, formatted by the compiled formatter, in order, as bytearray chunks.
 
     ``columns``: ``(values, decimals)`` per field, ``decimals`` None for an integer column (``str(v)``).
@@ -350,7 +350,9 @@ def compiled_rows(columns: Sequence[tuple[np.ndarray, "int | None"]], tail: str 
     for a value that is not finite or has ``|v| 10**decimals >= 2**52``: check with :func:`repr_ready`).
     Each row is ``lead``, the fields joined by ``sep``, then ``tail`` (constant text, after one more
     ``sep``) and ``end``.  With ``threads`` > 1 the blocks of rows are formatted by that many threads
-    at once (the formatter runs without the GIL), the chunks still yielded in order.  Raises
+    at once (the formatter runs without the GIL), the chunks still yielded in order; by default two
+    where the process may use two CPUs, by the simulation's rule (:func:`finplan.sim.pages.helper_cpus`:
+    one in a campaign's worker, or with ``FINPLAN_SIM_THREADS=1``).  Raises
     RuntimeError where the formatter was not built (check :data:`HAVE_COMPILED`).
     """
     if _format_rows is None:
@@ -377,6 +379,10 @@ def compiled_rows(columns: Sequence[tuple[np.ndarray, "int | None"]], tail: str 
     # rows per block: about one chunk of text (a row's text is at most 32 bytes a value, plus the rest)
     rows = max(1, size // (32 * len(cols) + len(tail_b) + len(lead_b) + len(end_b) + 1))
     bounds = [(a, min(a + rows, n)) for a in range(0, n, rows)]
+    if threads is None:
+        from ..sim.pages import helper_cpus
+
+        threads = min(2, helper_cpus())
     if threads <= 1 or len(bounds) < 4:
         for a, b in bounds:
             yield from block(a, b)

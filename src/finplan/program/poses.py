@@ -398,7 +398,8 @@ def _csv_columns_compiled(text: str) -> "tuple[dict[str, np.ndarray], dict[str, 
     if parse_csv_numbers(text, nl + 1, len(names), numeric, out) != rows:
         return None
     cols, text_cols = {}, {}
-    first_row = text[nl + 1:text.find("\n", nl + 1) if rows > 1 else len(text)].split(",")
+    row_end = text.find("\n", nl + 1)
+    first_row = text[nl + 1:row_end if row_end >= 0 else len(text)].split(",")
     for i, name in enumerate(names):
         if numeric[i]:
             cols[name] = out[i]
