@@ -130,12 +130,22 @@ def _splat(xs, ys, fs, vs, dts, kp, code, sigma, radius, x0, y0, cell, out):
 
 
 _splat_py = _splat
-try:
-    from numba import njit as _njit
+_splat_jit: list = []
 
-    _splat = _njit(cache=True, nogil=True, error_model="numpy")(_splat_py)
-except ImportError:  # pragma: no cover
-    pass
+
+def _splat_fn():
+    """The step-by-step splat, compiled by numba on first use (or the plain one without numba).
+
+    Compiled lazily: importing numba takes 0.3-0.4 s, which ``path stats`` (it only needs
+    :func:`convolve_same` from this module) must not pay."""
+    if not _splat_jit:
+        try:
+            from numba import njit
+
+            _splat_jit.append(njit(cache=True, nogil=True, error_model="numpy")(_splat_py))
+        except ImportError:  # pragma: no cover
+            _splat_jit.append(_splat_py)
+    return _splat_jit[0]
 
 
 @dataclass(frozen=True)
@@ -271,7 +281,7 @@ def removal_map_steps(samples: RemovalSamples, fp: Footprint, preston_mm2_n: flo
     xy = samples.xy_mm
     lo, cell, nx, ny = _map_grid(samples, fp, cell_mm, max_cells)
     out = np.zeros((ny, nx))
-    _splat(xy[:, 0].copy(), xy[:, 1].copy(), samples.force_n, samples.v_rel_mm_s, samples.dt_s, preston_mm2_n,
+    _splat_fn()(xy[:, 0].copy(), xy[:, 1].copy(), samples.force_n, samples.v_rel_mm_s, samples.dt_s, preston_mm2_n,
            fp.code, fp.sigma_mm, fp.radius_mm, float(lo[0]), float(lo[1]), cell, out)
     return RemovalMap(out * 1000.0, (float(lo[0]), float(lo[1])), cell)
 
