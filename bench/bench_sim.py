@@ -105,13 +105,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--only", choices=("cell", "run"), default=None,
                     help="only sections 1-3 (the cell) or only section 4 (finplan run)")
+    ap.add_argument("--recipe", action="append", default=None, metavar="NAME",
+                    help="section 4: only the sim recipes whose file name contains NAME (repeatable)")
     args = ap.parse_args()
     if args.only == "run":
-        end_to_end(args.quick)
+        end_to_end(args.quick, args.recipe)
         return
     cell(args.quick)
     if args.only is None:
-        end_to_end(args.quick)
+        end_to_end(args.quick, args.recipe)
 
 
 def cell(q: bool) -> None:
@@ -264,7 +266,7 @@ def _ratio(d_s: float, dt_s: float) -> str:
     return f"{d_s / dt_s:,.0f}x" if dt_s > 0 else "(noise)"
 
 
-def end_to_end(quick: bool) -> None:
+def end_to_end(quick: bool, only: "list[str] | None" = None) -> None:
     """4. ``finplan run -o DIR`` from the command line on each shipped sim recipe: the marginal wall time per
     simulated second (the recipe as shipped and made 8-64 times as long, at least 240 s: a lower feed, or a
     longer process.duration_s where the recipe fixes it; best of a few runs each), as a multiple of real time and
@@ -290,6 +292,8 @@ def end_to_end(quick: bool) -> None:
     print("   recipe                       sim_s (short/long)  wall_s (short/long)  CLI wall   CLI cpu  "
           "in-process wall/cpu  loop alone  CLI cpu / loop")
     for rec in sorted(glob.glob(os.path.join(root, "recipes", "sim-*.yaml"))):
+        if only and not any(name in os.path.basename(rec) for name in only):
+            continue
         r = load_recipe(rec)
         d0 = r.process.duration_s or _in_process_s(rec, [], 1)[2]
         longer = _longer(r, min(64.0, max(8.0, round(long_s / d0))))
