@@ -8,4 +8,6 @@ is found the install goes on without it and finplan uses the numpy formatter.
 from setuptools import Extension, setup
 
 setup(ext_modules=[Extension("finplan._fastfmt", ["src/finplan/_fastfmt.c"], optional=True,
-                             extra_compile_args=["-O2"])])
+                             extra_compile_args=["-O2"]),
+                   Extension("finplan._fastgeom", ["src/finplan/_fastgeom.c"], optional=True,
+                             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"])])

@@ -26,6 +26,13 @@ MESH_SUFFIXES = (".stl", ".ply", ".obj", ".off")
 _V0, _E0, _E1, _D00, _N0, _FN, _ND = 0, 3, 6, 9, 13, 22, 25
 #: rays per block in MeshSurface._hits: 4,096 x 26 gathered terms (850 kB) stay in the L2 cache
 _BLOCK = 4096
+
+try:  # the optional compiled hits and rays (setup.py builds them where a C compiler is found): the same bits
+    from .. import _fastgeom as _fg
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _fg = None
+#: the column offsets of :meth:`MeshSurface._face_rows` as the compiled hits read them
+_OFFSETS = np.array([_V0, _E0, _E1, _D00, _N0, _FN, _ND], dtype=np.int64)
 # MAX_COORD_MM (geometry.base) bounds mesh vertices too: trimesh merges vertices by rounding them to
 # int64 at 1e8 steps per unit, which overflows from about 9e10, so beyond the bound a mesh is refused
 # before any processing rather than silently merged into the wrong shape
@@ -282,6 +289,12 @@ class MeshSurface(Surface):
         m = len(tri)
         pts = np.empty((m, 3))
         nrm = np.empty((m, 3))
+        if _fg is not None and table.flags.c_contiguous and table.dtype == np.float64:
+            # the same arithmetic row by row, compiled (tests/test_perf_path4.py compares the bits)
+            _fg.mesh_hits(table, table.shape[1], np.ascontiguousarray(tri, dtype=np.int64),
+                          np.ascontiguousarray(o, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
+                          normal != "face", _OFFSETS, 0, m, pts, nrm)
+            return pts, nrm
         for a in range(0, m, _BLOCK):
             b = min(a + _BLOCK, m)
             g = table.take(tri[a:b], axis=0)
@@ -425,6 +438,11 @@ class _EmbreeScene:
         TriangleMesh(scene=self.scene, vertices=scaled.astype(np.float32), indices=np.asarray(faces).astype(np.int32))
 
     def run(self, origins: FloatArray, directions: FloatArray) -> Any:
+        if _fg is not None:  # ((o - origin) * scale) rounded to float32, compiled: the same bits
+            o = np.ascontiguousarray(origins, dtype=np.float64)
+            scaled = np.empty(o.shape, dtype=np.float32)
+            _fg.embree_rays(o, np.ascontiguousarray(self.origin, dtype=np.float64), self.scale, 0, len(o), scaled)
+            return self.scene.run(scaled, directions.astype(np.float32))
         scaled = (np.array(origins, dtype=np.float64) - self.origin) * self.scale
         return self.scene.run(scaled.astype(np.float32), directions.astype(np.float32))
 

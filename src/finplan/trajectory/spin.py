@@ -42,6 +42,13 @@ from ..errors import PathError
 from ..tolerances import TOL
 from .orientation import _frame_columns, _shepperd, _travel_columns, qconj, qmul, quat_to_matrix, tool_quats
 
+try:  # the optional compiled passes (setup.py builds them where a C compiler is found): the same bits
+    from .. import _fastgeom as _fg
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _fg = None
+#: True when ``spin: minimal`` runs on the compiled passes (finplan._fastgeom was built)
+HAVE_COMPILED = _fg is not None
+
 SPINS = ("minimal", "fixed", "travel")
 
 #: path.spin: fixed - a spin_ref closer than this to the tool axis leaves x undefined [deg]
@@ -195,6 +202,10 @@ def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: s
     corners = b[1:-1] if len(b) > 2 else np.zeros(0, dtype=np.intp)
     th, ph = contact_angle_rad, tilt_angle_rad
     dcols = _travel_columns(p, b)
+    fast = _minimal_compiled(p, nrm, corners, dcols, th, ph) if spin == "minimal" else None
+    if fast is not None:
+        q, q_in = fast
+        return _corner_tail(q, q_in, corners)
     d_out = np.column_stack(dcols) if n else np.zeros((0, 3))
     d_in = _incoming_directions(p, d_out, corners) if len(corners) else np.zeros((0, 3))
     if spin == "travel":
@@ -240,12 +251,128 @@ def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: s
             xr = yr = cs = sn = None
             qa = _shepperd(x[0], y[0], axes[0], x[1], y[1], axes[1], x[2], y[2], axes[2], continuous=True)
         q, q_in = qa[pos], qa[pos_in]
+    return _corner_tail(q, q_in, corners)
+
+
+def _corner_tail(q: FloatArray, q_in: FloatArray, corners: Any) -> SpinFrames:
+    """:class:`SpinFrames` of the samples' frames q (n, 4) and the corners' arrivals q_in (k, 4): each arrival
+    put in the hemisphere of the sample before it, and the corners' in-place turns."""
     if len(corners):
         # the incoming frame in the hemisphere of the sample before it (q itself is continuous)
         s = np.sign(np.einsum("ij,ij->i", q_in, q[corners - 1]))
         q_in = q_in * np.where(s < 0, -1.0, 1.0)[:, None]
     turn = rotation_angles(q_in, q[corners]) if len(corners) else np.zeros(0)
     return SpinFrames(q, corners, q_in, turn)
+
+
+#: samples from which the compiled frames run on two threads (where the process may use two CPUs)
+THREAD_MIN_SAMPLES = 50_000
+
+
+def _two_parts(n: int, corners: Any) -> list[tuple[int, int, int, int]]:
+    """Sample ranges (i0, i1) with their first corners j0, j1 of the compiled passes: one, or two halves
+    where :func:`finplan.sim.pages.helper_cpus` allows a helper thread and the path is long."""
+    k = len(corners)
+    if n >= THREAD_MIN_SAMPLES:
+        from ..sim.pages import helper_cpus
+
+        if helper_cpus() >= 2:
+            mid = n // 2
+            jm = int(np.searchsorted(corners, mid))
+            return [(0, mid, 0, jm), (mid, n, jm, k)]
+    return [(0, n, 0, k)]
+
+
+def _on_threads(fn: Any, parts: list[Any]) -> list[Any]:
+    """``fn(part)`` for each part: the later ones on helper threads, the first on this one; the results."""
+    if len(parts) == 1:
+        return [fn(parts[0])]
+    import threading
+
+    out: list[Any] = [None] * len(parts)
+    err: list[BaseException] = []
+
+    def run(i: int) -> None:
+        try:
+            out[i] = fn(parts[i])
+        except BaseException as e:  # noqa: BLE001 - re-raised on the calling thread
+            err.append(e)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(1, len(parts))]
+    for t in threads:
+        t.start()
+    run(0)
+    for t in threads:
+        t.join()
+    if err:
+        raise err[0]
+    return out
+
+
+def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple[FloatArray, ...], th: float,
+                      ph: float) -> tuple[FloatArray, FloatArray] | None:
+    """``spin: minimal``'s (q, q_in) by the compiled passes of :mod:`finplan._fastgeom`, the same bits as the
+    numpy code of :func:`spin_frames`; None where it is not built, or where numpy must decide (an undefined
+    travel frame, a reversing tool axis: the numpy code then handles it or names the point)."""
+    if _fg is None or len(p) < 2:
+        return None
+    n, k = len(p), len(corners)
+    N = n + k
+    c64 = np.ascontiguousarray(corners, dtype=np.int64)
+    nrm = np.ascontiguousarray(nrm, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    d0, d1, d2 = (np.ascontiguousarray(c, dtype=float) for c in dcols)
+    if th or ph:  # as _frame_columns builds it
+        ct, st = np.cos(th), np.sin(th)
+        cp, sp = np.cos(ph), np.sin(ph)
+        ry = np.array([[ct, 0.0, st], [0.0, 1.0, 0.0], [-st, 0.0, ct]])
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
+        rot = np.ascontiguousarray(ry @ rx, dtype=float).tobytes()
+    else:
+        rot = b""
+    lim = -1.0 + math.sin(math.radians(SPIN_REF_MIN_DEG))
+    frames = np.empty((N, 9))
+    num = np.empty(N - 1)
+    den = np.empty(N - 1)
+    psi = np.empty(N)
+    parts = _two_parts(n, c64)
+
+    def transport(part: tuple[int, int, int, int]) -> int:
+        i0, i1, j0, j1 = part
+        st = _fg.frames_transport(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad, TOL.length_mm, lim, i0, i1, j0,
+                                  frames, num, den)
+        if st < 0:
+            a0, a1 = max(i0 + j0, 1), i1 + j1
+            np.arctan2(num[a0 - 1:a1 - 1], den[a0 - 1:a1 - 1], out=psi[a0:a1])
+        return st
+
+    try:
+        if any(st >= 0 for st in _on_threads(transport, parts)):
+            return None
+    except ValueError:  # corners not strictly inside and increasing: the numpy code's case
+        return None
+    psi[0] = 0.0
+    np.cumsum(psi, out=psi)
+    cs = np.empty(N)
+    sn = np.empty(N)
+
+    def trig(part: tuple[int, int, int, int]) -> None:
+        a0, a1 = part[0] + part[2], part[1] + part[3]
+        np.cos(psi[a0:a1], out=cs[a0:a1])
+        np.sin(psi[a0:a1], out=sn[a0:a1])
+
+    _on_threads(trig, parts)
+    psi = num = den = None
+    q = np.empty((n, 4))
+    q_in = np.empty((k, 4))
+    flips = _on_threads(lambda pt: _fg.frames_quats(frames, cs, sn, c64, n, pt[0], pt[1], pt[2], q, q_in), parts)
+    parity = 0
+    for (i0, i1, j0, j1), f in zip(parts, flips):
+        if parity:  # an odd number of flips before this part: its rows turn over too
+            np.negative(q[i0:i1], out=q[i0:i1])
+            np.negative(q_in[j0:j1], out=q_in[j0:j1])
+        parity ^= f
+    return q, q_in
 
 
 # --- angular rates ------------------------------------------------------------------------

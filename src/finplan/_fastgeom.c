@@ -1,0 +1,502 @@
+/* finplan._fastgeom: the per-point stages of a plan, by compiled loops.
+ *
+ * An optional speed-up (setup.py builds it where a C compiler is found).  Each function does the
+ * arithmetic of a numpy reference in the same order, operation for operation, so its results are the
+ * same bits; the reference stays the fallback where this module was not built, and the tests compare
+ * the two bit for bit (tests/test_perf_path4.py).  No function uses a transcendental function (those
+ * stay numpy's: its arctan2 is not the C library's); square roots and divisions are IEEE's, correctly
+ * rounded either way.  Build without FMA contraction (-ffp-contract=off) and without fast-math.
+ * Every loop runs with the GIL released, so callers may run several at once on threads.
+ *
+ *   frames_transport  the travel frames of the samples and of the corners' arrivals in one sequence
+ *                     (spin: minimal), and the parallel transport's (sin, cos) terms between neighbours;
+ *                     reference: orientation._frame_columns, spin._incoming_directions and
+ *                     spin._transport_angles_cols as spin.spin_frames calls them.
+ *   frames_quats      the transported frames turned by their spin angles, as hemisphere-continuous
+ *                     quaternions split into the samples' and the corners' arrivals; reference: the rest
+ *                     of spin.spin_frames (orientation._shepperd with continuous=True).
+ *   mesh_hits         hit points and oriented normals of rays on given triangles; reference:
+ *                     geometry.mesh.MeshSurface._hits.
+ *   embree_rays       ray origins moved and scaled into float32 embree's way; reference:
+ *                     geometry.mesh._EmbreeScene.run.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+/* buffer checks: a contiguous buffer of at least `need` items of `size` bytes */
+static int check_buf(const char *fn, const char *name, Py_buffer *b, Py_ssize_t need, Py_ssize_t size) {
+    if (b->len < need * size) {
+        PyErr_Format(PyExc_ValueError, "%s: %s holds %zd bytes, needs %zd", fn, name, b->len, need * size);
+        return -1;
+    }
+    return 0;
+}
+
+/* --- tool frames ---------------------------------------------------------------------------------- */
+
+/* status codes (>= 0: an augmented index where the numpy reference must take over) */
+#define OK (-1)
+
+typedef struct {
+    const double *nrm;  /* (n, 3) normals */
+    const double *d0, *d1, *d2; /* (n,) travel direction columns */
+    const double *pts;  /* (n, 3) points */
+    const int64_t *corners; /* (k,) inner corners, strictly increasing, 1 <= c <= n - 2 */
+    Py_ssize_t n, k;
+    int rotate;         /* lead/tilt: rot[k][j] (row-major) applied as _frame_columns does */
+    double rot[9];
+    double angle_tol, length_tol, reverse_lim;
+} FrameIn;
+
+/* _frame_columns for one normal and direction: f = (x0 x1 x2 y0 y1 y2 z0 z1 z2); 0, or 1 where x is
+ * undefined (lx < angle_tol: the reference's alternative tangent is numpy's) */
+static inline int frame_of(const FrameIn *in, const double *nv, double dx, double dy, double dz, double *f) {
+    const double n0 = nv[0], n1 = nv[1], n2 = nv[2];
+    const double ln = sqrt((n0 * n0 + n1 * n1) + n2 * n2);
+    const double z0 = -n0 / ln, z1 = -n1 / ln, z2 = -n2 / ln;
+    const double dot = (dx * z0 + dz * z2) + dy * z1;
+    double x0 = dx - dot * z0, x1 = dy - dot * z1, x2 = dz - dot * z2;
+    const double lx = sqrt((x0 * x0 + x1 * x1) + x2 * x2);
+    if (lx < in->angle_tol)
+        return 1;
+    x0 = x0 / lx;
+    x1 = x1 / lx;
+    x2 = x2 / lx;
+    const double y0 = z1 * x2 - z2 * x1, y1 = z2 * x0 - z0 * x2, y2 = z0 * x1 - z1 * x0;
+    if (!in->rotate) {
+        f[0] = x0; f[1] = x1; f[2] = x2;
+        f[3] = y0; f[4] = y1; f[5] = y2;
+        f[6] = z0; f[7] = z1; f[8] = z2;
+        return 0;
+    }
+    const double ax[3][3] = {{x0, x1, x2}, {y0, y1, y2}, {z0, z1, z2}};
+    for (int j = 0; j < 3; j++) {
+        for (int i = 0; i < 3; i++) {
+            double acc = 0.0;
+            int have = 0;
+            for (int kk = 0; kk < 3; kk++) {
+                const double w = in->rot[3 * kk + j];
+                if (w == 0.0)
+                    continue;
+                const double term = (w == 1.0) ? ax[kk][i] : ax[kk][i] * w;
+                acc = have ? acc + term : term;
+                have = 1;
+            }
+            /* a column with no non-zero weight cannot happen for a rotation */
+            f[3 * j + i] = acc;
+        }
+    }
+    return 0;
+}
+
+/* the arriving direction at inner corner c (spin._incoming_directions) */
+static inline void incoming(const FrameIn *in, Py_ssize_t c, double *dx, double *dy, double *dz) {
+    const double *p = in->pts + 3 * c, *q = in->pts + 3 * (c - 1);
+    const double cx = p[0] - q[0], cy = p[1] - q[1], cz = p[2] - q[2];
+    const double ln = sqrt((cx * cx + cy * cy) + cz * cz);
+    if (ln > in->length_tol) {
+        *dx = cx / ln;
+        *dy = cy / ln;
+        *dz = cz / ln;
+    } else {
+        *dx = in->d0[c - 1];
+        *dy = in->d1[c - 1];
+        *dz = in->d2[c - 1];
+    }
+}
+
+/* _dot_cols: from 0.0, components 0, 1, 2 */
+static inline double dot3(const double *a, const double *b) {
+    return ((0.0 + a[0] * b[0]) + a[1] * b[1]) + a[2] * b[2];
+}
+
+static inline void cross3(const double *a, const double *b, double *o) {
+    o[0] = a[1] * b[2] - a[2] * b[1];
+    o[1] = a[2] * b[0] - a[0] * b[2];
+    o[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* the transport of frame `pf` onto frame `f` (spin._transport_angles_cols): *num, *den of the angle's
+ * arctan2; 1 where the axis reverses (c <= lim) */
+static inline int transport(const FrameIn *in, const double *pf, const double *f, double *num, double *den) {
+    const double *a0 = pf + 6, *a1 = f + 6;
+    const double c = dot3(a0, a1);
+    if (c <= in->reverse_lim)
+        return 1;
+    double v[3], vxu[3], t[3];
+    cross3(a0, a1, v);
+    const double *u = pf;
+    cross3(v, u, vxu);
+    const double fv = dot3(v, u) / (1.0 + c);
+    for (int k = 0; k < 3; k++)
+        t[k] = (c * u[k] + vxu[k]) + fv * v[k];
+    *num = dot3(t, f + 3);
+    *den = dot3(t, f);
+    return 0;
+}
+
+static int parse_frame_in(const char *fn, FrameIn *in, Py_buffer *nrm, Py_buffer *d0, Py_buffer *d1, Py_buffer *d2,
+                          Py_buffer *pts, Py_buffer *corners, Py_buffer *rot) {
+    in->n = nrm->len / (3 * (Py_ssize_t)sizeof(double));
+    in->k = corners->len / (Py_ssize_t)sizeof(int64_t);
+    if (check_buf(fn, "d0", d0, in->n, 8) || check_buf(fn, "d1", d1, in->n, 8) || check_buf(fn, "d2", d2, in->n, 8)
+        || check_buf(fn, "points", pts, 3 * in->n, 8))
+        return -1;
+    if (rot->len != 0 && rot->len != 9 * (Py_ssize_t)sizeof(double)) {
+        PyErr_Format(PyExc_ValueError, "%s: rot must be empty or 9 float64", fn);
+        return -1;
+    }
+    in->nrm = (const double *)nrm->buf;
+    in->d0 = (const double *)d0->buf;
+    in->d1 = (const double *)d1->buf;
+    in->d2 = (const double *)d2->buf;
+    in->pts = (const double *)pts->buf;
+    in->corners = (const int64_t *)corners->buf;
+    in->rotate = rot->len != 0;
+    if (in->rotate)
+        memcpy(in->rot, rot->buf, sizeof in->rot);
+    for (Py_ssize_t j = 0; j < in->k; j++) {
+        const int64_t c = in->corners[j];
+        if (c < 1 || c > in->n - 2 || (j && c <= in->corners[j - 1])) {
+            PyErr_Format(PyExc_ValueError, "%s: corners must increase strictly within 1..n-2", fn);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,
+ *                  frames, num, den) -> status
+ * Samples i0 <= i < i1 (j0: the corners before i0): each corner's arriving frame, then the sample's own,
+ * at augmented index a = i + (corners at or before i) (the arrival at i + j): frames[a] (9 float64), and
+ * for a >= 1 the transport terms num[a - 1], den[a - 1] from frame a - 1.  Returns -1, or the first
+ * augmented index where the numpy reference must decide (an undefined x, a reversing axis). */
+static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer nrm, d0, d1, d2, pts, corners, rot, frames, num, den;
+    double angle_tol, length_tol, reverse_lim;
+    Py_ssize_t i0, i1, j0;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*dddnnnw*w*w*", &nrm, &d0, &d1, &d2, &pts, &corners, &rot, &angle_tol,
+                          &length_tol, &reverse_lim, &i0, &i1, &j0, &frames, &num, &den))
+        return NULL;
+    PyObject *result = NULL;
+    FrameIn in;
+    in.angle_tol = angle_tol;
+    in.length_tol = length_tol;
+    in.reverse_lim = reverse_lim;
+    if (parse_frame_in("frames_transport", &in, &nrm, &d0, &d1, &d2, &pts, &corners, &rot) < 0)
+        goto done;
+    {
+        const Py_ssize_t N = in.n + in.k;
+        if (i0 < 0 || i1 < i0 || i1 > in.n || j0 < 0 || j0 > in.k || (j0 < in.k && in.corners[j0] < i0)
+            || (j0 > 0 && in.corners[j0 - 1] >= i0)) {
+            PyErr_SetString(PyExc_ValueError, "frames_transport: bad sample range or corner start");
+            goto done;
+        }
+        if (check_buf("frames_transport", "frames", &frames, 9 * N, 8)
+            || check_buf("frames_transport", "num", &num, N > 0 ? N - 1 : 0, 8)
+            || check_buf("frames_transport", "den", &den, N > 0 ? N - 1 : 0, 8))
+            goto done;
+        double *fr = (double *)frames.buf, *nu = (double *)num.buf, *de = (double *)den.buf;
+        Py_ssize_t status = OK;
+        Py_BEGIN_ALLOW_THREADS
+        double prev[9];
+        const double *pf = NULL; /* the frame before the current one */
+        Py_ssize_t j = j0;
+        Py_ssize_t a = i0 + j0;
+        if (i0 > 0 && i0 < i1) { /* augmented index a - 1 is sample i0 - 1's own frame */
+            if (frame_of(&in, in.nrm + 3 * (i0 - 1), in.d0[i0 - 1], in.d1[i0 - 1], in.d2[i0 - 1], prev))
+                status = a - 1;
+            pf = prev;
+        }
+        for (Py_ssize_t i = i0; i < i1 && status == OK; i++) {
+            for (int pass = 0; pass < 2 && status == OK; pass++) {
+                double *f = fr + 9 * a;
+                if (pass == 0) {
+                    if (!(j < in.k && in.corners[j] == i))
+                        continue;
+                    double dx, dy, dz;
+                    incoming(&in, i, &dx, &dy, &dz);
+                    j++;
+                    if (frame_of(&in, in.nrm + 3 * i, dx, dy, dz, f)) {
+                        status = a;
+                        break;
+                    }
+                } else if (frame_of(&in, in.nrm + 3 * i, in.d0[i], in.d1[i], in.d2[i], f)) {
+                    status = a;
+                    break;
+                }
+                if (pf && transport(&in, pf, f, nu + a - 1, de + a - 1)) {
+                    status = a;
+                    break;
+                }
+                pf = f;
+                a++;
+            }
+        }
+        Py_END_ALLOW_THREADS
+        (void)N;
+        result = PyLong_FromSsize_t(status);
+    }
+done:
+    PyBuffer_Release(&nrm);
+    PyBuffer_Release(&d0);
+    PyBuffer_Release(&d1);
+    PyBuffer_Release(&d2);
+    PyBuffer_Release(&pts);
+    PyBuffer_Release(&corners);
+    PyBuffer_Release(&rot);
+    PyBuffer_Release(&frames);
+    PyBuffer_Release(&num);
+    PyBuffer_Release(&den);
+    return result;
+}
+
+/* Shepperd (orientation._shepperd) of the frame f turned by (cs, sn) about its axis: the unnormalised
+ * 4 q q_k into q and the scale sign / |.| (before the continuity flips) */
+static inline double shepperd_turned(const double *f, double cs, double sn, double *q) {
+    /* x = cs xr + sn yr, y = cs yr - sn xr (spin_frames); m_ij = (x, y, axis)_j component i */
+    const double x0 = cs * f[0] + sn * f[3], x1 = cs * f[1] + sn * f[4], x2 = cs * f[2] + sn * f[5];
+    const double y0 = cs * f[3] - sn * f[0], y1 = cs * f[4] - sn * f[1], y2 = cs * f[5] - sn * f[2];
+    const double m00 = x0, m01 = y0, m02 = f[6];
+    const double m10 = x1, m11 = y1, m12 = f[7];
+    const double m20 = x2, m21 = y2, m22 = f[8];
+    const double tr = (m00 + m11) + m22;
+    const int c1 = (m00 > tr) & (m00 >= m11) & (m00 >= m22);
+    const int c2 = (m11 > tr) & (m11 > m00) & (m11 >= m22);
+    const int c3 = (m22 > tr) & (m22 > m00) & (m22 > m11);
+    double w, x, y, z;
+    if (c1) {
+        w = m21 - m12; x = ((1.0 + m00) - m11) - m22; y = m01 + m10; z = m02 + m20;
+    } else if (c2) {
+        w = m02 - m20; x = m01 + m10; y = ((1.0 + m11) - m00) - m22; z = m12 + m21;
+    } else if (c3) {
+        w = m10 - m01; x = m02 + m20; y = m12 + m21; z = ((1.0 + m22) - m00) - m11;
+    } else {
+        w = 1.0 + ((m00 + m11) + m22); x = m21 - m12; y = m02 - m20; z = m10 - m01;
+    }
+    q[0] = w; q[1] = x; q[2] = y; q[3] = z;
+    return (w < 0 ? -1.0 : 1.0) / sqrt(((w * w + x * x) + y * y) + z * z);
+}
+
+/* frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> flips (0/1)
+ * Augmented entries of samples i0 <= i < i1 (j0: corners before i0): Shepperd's quaternion of the frame
+ * turned by (cs, sn), made continuous along the sequence from the chunk's first entry (flipped where the
+ * unit rows of neighbours lie in opposite hemispheres, the flips counted from this chunk's start: the
+ * returned parity, 1 when the rows after the chunk must be negated), the samples' rows into q (n, 4), the
+ * corners' arrivals into q_in (k, 4). */
+static PyObject *frames_quats(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer frames, cs, sn, corners, q, qin;
+    Py_ssize_t n, i0, i1, j0;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnnnw*w*", &frames, &cs, &sn, &corners, &n, &i0, &i1, &j0, &q, &qin))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t k = corners.len / (Py_ssize_t)sizeof(int64_t);
+    const Py_ssize_t N = n + k;
+    const int64_t *cr = (const int64_t *)corners.buf;
+    if (check_buf("frames_quats", "frames", &frames, 9 * N, 8) || check_buf("frames_quats", "cs", &cs, N, 8)
+        || check_buf("frames_quats", "sn", &sn, N, 8) || check_buf("frames_quats", "q", &q, 4 * n, 8)
+        || check_buf("frames_quats", "q_in", &qin, 4 * k, 8))
+        goto done;
+    if (i0 < 0 || i1 < i0 || i1 > n || j0 < 0 || j0 > k || (j0 < k && cr[j0] < i0) || (j0 > 0 && cr[j0 - 1] >= i0)) {
+        PyErr_SetString(PyExc_ValueError, "frames_quats: bad sample range or corner start");
+        goto done;
+    }
+    {
+        const double *fr = (const double *)frames.buf, *c = (const double *)cs.buf, *s = (const double *)sn.buf;
+        double *qo = (double *)q.buf, *qi = (double *)qin.buf;
+        int parity = 0;
+        Py_BEGIN_ALLOW_THREADS
+        double pu[4];
+        int have_prev = 0;
+        Py_ssize_t a = i0 + j0, j = j0;
+        if (a > 0 && i0 < i1) { /* the unit row before the chunk, for its first flip */
+            double r[4];
+            const double sc = shepperd_turned(fr + 9 * (a - 1), c[a - 1], s[a - 1], r);
+            for (int t = 0; t < 4; t++)
+                pu[t] = r[t] * sc;
+            have_prev = 1;
+        }
+        for (Py_ssize_t i = i0; i < i1; i++) {
+            for (int pass = 0; pass < 2; pass++) {
+                double *out;
+                if (pass == 0) {
+                    if (!(j < k && cr[j] == i))
+                        continue;
+                    out = qi + 4 * j;
+                    j++;
+                } else {
+                    out = qo + 4 * i;
+                }
+                double r[4], u[4];
+                double sc = shepperd_turned(fr + 9 * a, c[a], s[a], r);
+                for (int t = 0; t < 4; t++)
+                    u[t] = r[t] * sc;
+                if (have_prev) {
+                    const double dot = ((u[0] * pu[0] + u[1] * pu[1]) + u[2] * pu[2]) + u[3] * pu[3];
+                    parity ^= dot < 0;
+                }
+                if (parity)
+                    sc = -sc;
+                for (int t = 0; t < 4; t++) {
+                    out[t] = r[t] * sc;
+                    pu[t] = u[t];
+                }
+                have_prev = 1;
+                a++;
+            }
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromLong(parity);
+    }
+done:
+    PyBuffer_Release(&frames);
+    PyBuffer_Release(&cs);
+    PyBuffer_Release(&sn);
+    PyBuffer_Release(&corners);
+    PyBuffer_Release(&q);
+    PyBuffer_Release(&qin);
+    return result;
+}
+
+/* --- mesh hits ------------------------------------------------------------------------------------ */
+
+/* mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None
+ * Rows start <= r < stop: the hit of ray o[r] + t d on triangle tri[r] (its plane), and the face's normal or
+ * the barycentric blend of its corner normals, normalised, turned against d; table: (F, width) float64 of
+ * MeshSurface._face_rows, offsets: int64 (V0, E0, E1, D00, N0, FN, ND). */
+static PyObject *mesh_hits(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer table, tri, o, dv, offs, pts, nrm;
+    Py_ssize_t width, start, stop;
+    int vertex;
+    if (!PyArg_ParseTuple(args, "y*ny*y*y*py*nnw*w*", &table, &width, &tri, &o, &dv, &vertex, &offs, &start, &stop,
+                          &pts, &nrm))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t F = width > 0 ? table.len / (width * 8) : 0;
+    const Py_ssize_t m = tri.len / 8;
+    if (offs.len != 7 * 8 || dv.len != 3 * 8) {
+        PyErr_SetString(PyExc_ValueError, "mesh_hits: offsets must be 7 int64, d 3 float64");
+        goto done;
+    }
+    const int64_t *of = (const int64_t *)offs.buf;
+    for (int t = 0; t < 7; t++) {
+        if (of[t] < 0 || of[t] + (t == 4 ? 9 : t == 3 ? 4 : t == 6 ? 1 : 3) > width) {
+            PyErr_SetString(PyExc_ValueError, "mesh_hits: an offset lies outside the table's rows");
+            goto done;
+        }
+    }
+    if (start < 0 || stop < start || stop > m || check_buf("mesh_hits", "o", &o, 3 * m, 8)
+        || check_buf("mesh_hits", "pts", &pts, 3 * m, 8) || check_buf("mesh_hits", "nrm", &nrm, 3 * m, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "mesh_hits: bad row range");
+        goto done;
+    }
+    {
+        const int64_t *tr = (const int64_t *)tri.buf;
+        for (Py_ssize_t r = start; r < stop; r++) {
+            if (tr[r] < 0 || tr[r] >= F) {
+                PyErr_SetString(PyExc_ValueError, "mesh_hits: a triangle index lies outside the table");
+                goto done;
+            }
+        }
+        const double *tb = (const double *)table.buf, *ob = (const double *)o.buf, *d = (const double *)dv.buf;
+        double *po = (double *)pts.buf, *no = (double *)nrm.buf;
+        const Py_ssize_t V0 = of[0], E0 = of[1], E1 = of[2], D00 = of[3], N0 = of[4], FN = of[5], ND = of[6];
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = start; r < stop; r++) {
+            const double *g = tb + width * tr[r];
+            const double *orr = ob + 3 * r;
+            const double num = ((g[V0] - orr[0]) * g[FN] + (g[V0 + 2] - orr[2]) * g[FN + 2])
+                + (g[V0 + 1] - orr[1]) * g[FN + 1];
+            const double t = num / g[ND];
+            const double px = orr[0] + t * d[0], py = orr[1] + t * d[1], pz = orr[2] + t * d[2];
+            double nx, ny, nz;
+            if (!vertex) {
+                nx = g[FN]; ny = g[FN + 1]; nz = g[FN + 2];
+            } else {
+                const double ex = px - g[V0], ey = py - g[V0 + 1], ez = pz - g[V0 + 2];
+                const double d20 = (ex * g[E0] + ey * g[E0 + 1]) + ez * g[E0 + 2];
+                const double d21 = (ex * g[E1] + ey * g[E1 + 1]) + ez * g[E1 + 2];
+                const double d00 = g[D00], d01 = g[D00 + 1], d11 = g[D00 + 2], inv = g[D00 + 3];
+                const double b1 = (d11 * d20 - d01 * d21) * inv;
+                const double b2 = (d00 * d21 - d01 * d20) * inv;
+                const double b0 = (1.0 - b1) - b2;
+                nx = (b0 * g[N0] + b1 * g[N0 + 3]) + b2 * g[N0 + 6];
+                ny = (b0 * g[N0 + 1] + b1 * g[N0 + 4]) + b2 * g[N0 + 7];
+                nz = (b0 * g[N0 + 2] + b1 * g[N0 + 5]) + b2 * g[N0 + 8];
+                const double ln = sqrt((nx * nx + ny * ny) + nz * nz);
+                nx = nx / ln; ny = ny / ln; nz = nz / ln;
+            }
+            const double sign = ((nx * d[0] + nz * d[2]) + ny * d[1]) > 0 ? -1.0 : 1.0;
+            po[3 * r] = px; po[3 * r + 1] = py; po[3 * r + 2] = pz;
+            no[3 * r] = nx * sign; no[3 * r + 1] = ny * sign; no[3 * r + 2] = nz * sign;
+        }
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&table);
+    PyBuffer_Release(&tri);
+    PyBuffer_Release(&o);
+    PyBuffer_Release(&dv);
+    PyBuffer_Release(&offs);
+    PyBuffer_Release(&pts);
+    PyBuffer_Release(&nrm);
+    return result;
+}
+
+/* embree_rays(o, origin, scale, start, stop, out) -> None
+ * Rows start <= r < stop of the float32 (n, 3) out: ((o[r] - origin) * scale) rounded to float32. */
+static PyObject *embree_rays(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer o, org, out;
+    double scale;
+    Py_ssize_t start, stop;
+    if (!PyArg_ParseTuple(args, "y*y*dnnw*", &o, &org, &scale, &start, &stop, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t m = o.len / 24;
+    if (org.len != 24 || start < 0 || stop < start || stop > m || out.len < 12 * m) {
+        PyErr_SetString(PyExc_ValueError, "embree_rays: bad shapes or row range");
+        goto done;
+    }
+    {
+        const double *ob = (const double *)o.buf, *c = (const double *)org.buf;
+        float *ou = (float *)out.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = 3 * start; r < 3 * stop; r += 3) {
+            ou[r] = (float)((ob[r] - c[0]) * scale);
+            ou[r + 1] = (float)((ob[r + 1] - c[1]) * scale);
+            ou[r + 2] = (float)((ob[r + 2] - c[2]) * scale);
+        }
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&o);
+    PyBuffer_Release(&org);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"frames_transport", frames_transport, METH_VARARGS,
+     "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
+     "                 frames, num, den) -> -1, or the augmented index where numpy must decide"},
+    {"frames_quats", frames_quats, METH_VARARGS,
+     "frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> the chunk's flip parity (0 or 1)"},
+    {"mesh_hits", mesh_hits, METH_VARARGS,
+     "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},
+    {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastgeom",
+                                    "Compiled per-point plan stages (optional; the numpy code is the reference).",
+                                    -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__fastgeom(void) { return PyModule_Create(&module); }

@@ -1,0 +1,173 @@
+"""The compiled plan stages (finplan._fastgeom) against their numpy references, bit for bit.
+
+Every compiled stage keeps the numpy code as its reference and fallback; these tests run both on the
+same inputs and compare the bytes of the results (and that the fallback cases still reach numpy).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from finplan.trajectory import spin
+
+ROOT = Path(__file__).resolve().parents[1]
+STL_RECIPE = ROOT / "recipes" / "die-stl-hilbert.yaml"
+
+pytestmark = pytest.mark.skipif(not spin.HAVE_COMPILED, reason="finplan._fastgeom not built")
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def _frames_both(monkeypatch, *args, **kw):
+    fast = spin.spin_frames(*args, **kw)
+    with monkeypatch.context() as m:
+        m.setattr(spin, "_fg", None)
+        ref = spin.spin_frames(*args, **kw)
+    return fast, ref
+
+
+def _assert_frames_equal(fast, ref) -> None:
+    for f in ("quats_wxyz", "corner_idx", "in_wxyz", "turn_rad"):
+        assert _same(getattr(fast, f), getattr(ref, f)), f
+
+
+def _wavy_path(n: int, seed: int, corners_every: int = 7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points on a wavy sheet with jittered normals, split into moves every few samples."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.05, 0.3, n))
+    x, y = 10 * np.cos(t / 7) + t * 0.3, 8 * np.sin(t / 5)
+    z = 0.5 * np.sin(x / 3) * np.cos(y / 4)
+    p = np.column_stack([x, y, z])
+    nrm = np.column_stack([-0.5 / 3 * np.cos(x / 3) * np.cos(y / 4), 0.5 / 4 * np.sin(x / 3) * np.sin(y / 4),
+                           np.ones(n)]) + rng.normal(0, 0.05, (n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    b = np.r_[0, np.arange(corners_every, n - 1, corners_every), n - 1]
+    return p, nrm, b
+
+
+@pytest.mark.parametrize("angles", [(0.0, 0.0), (0.3, 0.0), (0.0, -0.2), (math.radians(12), math.radians(5))])
+@pytest.mark.parametrize("threads", [False, True])
+def test_minimal_frames_bit_for_bit(monkeypatch, angles, threads) -> None:
+    if threads:  # two halves (on a helper thread where allowed, else one after the other: the same bits)
+        monkeypatch.setattr(spin, "THREAD_MIN_SAMPLES", 10)
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
+    p, nrm, b = _wavy_path(3001, 1)
+    fast, ref = _frames_both(monkeypatch, p, nrm, b, "minimal", None, *angles)
+    _assert_frames_equal(fast, ref)
+
+
+def test_minimal_frames_split_at_a_corner(monkeypatch) -> None:
+    """The halves meet at a corner sample (its arrival in the first half's count, its frame in the second)."""
+    monkeypatch.setattr(spin, "THREAD_MIN_SAMPLES", 10)
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
+    for n in (400, 401, 402, 403):
+        p, nrm, _ = _wavy_path(n, n)
+        b = np.r_[0, np.arange(2, n - 1, 2), n - 1]  # a corner every other sample: n // 2 is one of them
+        fast, ref = _frames_both(monkeypatch, p, nrm, b, "minimal")
+        _assert_frames_equal(fast, ref)
+
+
+def test_minimal_frames_repeated_points_and_no_corners(monkeypatch) -> None:
+    p, nrm, b = _wavy_path(500, 2)
+    p[100] = p[99]  # a zero chord: carried travel direction, incoming direction of a corner from d_out
+    p[141] = p[140]
+    b = np.unique(np.r_[b, 101, 141])
+    _assert_frames_equal(*_frames_both(monkeypatch, p, nrm, b, "minimal", None, 0.2, 0.1))
+    _assert_frames_equal(*_frames_both(monkeypatch, p, nrm, np.array([0, 499]), "minimal"))
+    _assert_frames_equal(*_frames_both(monkeypatch, p[:2], nrm[:2], np.array([0, 1]), "minimal"))
+
+
+def test_minimal_frames_hemisphere_flips(monkeypatch) -> None:
+    """A frame turning about the axis by more than a half turn: the quaternions change hemisphere (flips)."""
+    n = 2000
+    a = np.linspace(0, 6 * np.pi, n)
+    p = np.column_stack([np.cos(a) * 20, np.sin(a) * 20, np.zeros(n)])
+    nrm = np.column_stack([0.3 * np.cos(3 * a), 0.3 * np.sin(5 * a), np.ones(n)])
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    b = np.r_[0, np.arange(50, n - 1, 50), n - 1]
+    for cap in (10, 10 ** 9):
+        monkeypatch.setattr(spin, "THREAD_MIN_SAMPLES", cap)
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
+        fast, ref = _frames_both(monkeypatch, p, nrm, b, "minimal")
+        _assert_frames_equal(fast, ref)
+        assert np.any(np.sign(fast.quats_wxyz[:, 0]) < 0)  # the continuous quaternions did leave w >= 0
+
+
+def test_minimal_frames_fallback_cases(monkeypatch) -> None:
+    """Travel along the normal (numpy's alternative tangent) and a reversing axis (numpy names the point)."""
+    p, nrm, b = _wavy_path(300, 3)
+    nrm2 = nrm.copy()
+    d = p[151] - p[149]
+    nrm2[150] = d / np.linalg.norm(d)  # x undefined at sample 150
+    calls = []
+    real = spin._minimal_compiled
+    monkeypatch.setattr(spin, "_minimal_compiled", lambda *a: calls.append(r := real(*a)) or r)
+    fast, ref = _frames_both(monkeypatch, p, nrm2, b, "minimal")
+    _assert_frames_equal(fast, ref)
+    assert calls[0] is None  # the compiled pass declined: numpy decided
+    nrm3 = nrm.copy()
+    nrm3[200:] *= -1.0  # the tool axis reverses between samples 199 and 200
+    with pytest.raises(spin.PathError) as e_fast:
+        spin.spin_frames(p, nrm3, b, "minimal")
+    with monkeypatch.context() as m:
+        m.setattr(spin, "_fg", None)
+        with pytest.raises(spin.PathError) as e_ref:
+            spin.spin_frames(p, nrm3, b, "minimal")
+    assert str(e_fast.value) == str(e_ref.value)
+
+
+def test_minimal_frames_of_the_stl_recipe(monkeypatch) -> None:
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+
+    tp = plan(load_recipe(STL_RECIPE, ["path.order=6"])).toolpath
+    _assert_frames_equal(*_frames_both(monkeypatch, tp.points_mm, tp.normals, tp.breaks, "minimal"))
+
+
+# --- mesh hits and embree rays --------------------------------------------------------------------
+
+
+def _stl_surface():
+    from finplan.geometry import load_surface
+
+    return load_surface(ROOT / "surfaces" / "die.stl")
+
+
+@pytest.mark.parametrize("normal", ["vertex", "face"])
+@pytest.mark.parametrize("direction", [(0.0, 0.0, -1.0), (0.2, -0.1, -1.0)])
+def test_mesh_projection_bit_for_bit(monkeypatch, normal, direction) -> None:
+    from finplan.geometry import mesh
+
+    surf = _stl_surface()
+    rng = np.random.default_rng(7)
+    lo, hi = surf.bounds_mm
+    xy = np.column_stack([rng.uniform(lo[0] - 5, hi[0] + 5, 20000), rng.uniform(lo[1] - 5, hi[1] + 5, 20000)])
+    fast = surf.project(xy, direction, normal=normal, strict=False)
+    assert 0 < np.count_nonzero(fast.hit) < len(xy)  # misses too: the hits of a subset
+    with monkeypatch.context() as m:
+        m.setattr(mesh, "_fg", None)
+        ref = surf.project(xy, direction, normal=normal, strict=False)
+    for a, b in ((fast.points_mm, ref.points_mm), (fast.normals, ref.normals), (fast.hit, ref.hit),
+                 (fast.face, ref.face)):
+        assert _same(a, b)
+
+
+def test_embree_rays_bit_for_bit() -> None:
+    from finplan import _fastgeom
+
+    rng = np.random.default_rng(3)
+    o = np.r_[rng.normal(0, 80, (5000, 3)), [[1e39, -1e39, 3.0], [np.nan, 0.0, -0.0]]]
+    origin = np.array([-56.25, -46.5, -3.125])
+    scale = 100.0 / 137.77
+    out = np.empty(o.shape, dtype=np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        _fastgeom.embree_rays(o, origin, scale, 0, len(o), out)
+        ref = ((np.array(o, dtype=np.float64) - origin) * scale).astype(np.float32)
+    assert _same(out, ref)
