@@ -251,6 +251,25 @@ def _no_type(ctx: Any = None) -> None:
     return None
 
 
+#: per click parameter type, its subclass whose placeholder is empty (:func:`_untyped`)
+_UNTYPED: dict[type, type] = {}
+
+
+def _untyped(param_type: Any) -> Any:
+    """A copy of ``param_type`` (it still converts the value) whose help placeholder is empty: the
+    argument's own name is its placeholder, with no ``<path>`` beside it (typer 0.28's help asks the
+    type; 0.29's asks ``display_type_rich``)."""
+    import copy
+
+    cls = type(param_type)
+    quiet = _UNTYPED.get(cls)
+    if quiet is None:
+        quiet = _UNTYPED[cls] = type(cls.__name__, (cls,), {"get_metavar": lambda self, *a, **k: ""})
+    out = copy.copy(param_type)
+    out.__class__ = quiet
+    return out
+
+
 def apply_help_style(group: Any) -> None:
     """One placeholder style in every ``--help``.
 
@@ -273,6 +292,8 @@ def apply_help_style(group: Any) -> None:
                     param.metavar = param.name.upper()
             if getattr(param, "param_type_name", "") == "argument":
                 param.display_type_rich = _no_type  # the placeholder names it; no "<path>" beside it
+                if not hasattr(type(param), "display_type_rich") and getattr(param, "type", None) is not None:
+                    param.type = _untyped(param.type)
         help_opt = cmd.get_help_option(Context(cmd, help_option_names=HELP_NAMES))
         if help_opt is not None:
             help_opt.metavar = ""
