@@ -42,8 +42,8 @@ def _parquet(tr: "Trajectory", recipe: "Recipe", path: Path) -> None:
     from ..limits import enforce_trajectory
     from .poses import write_parquet
 
-    enforce_trajectory(tr, recipe, what="the trajectory")
-    write_parquet(tr, path)
+    # the gate runs while pyarrow writes the temporary file: the file takes its name only if it passed
+    write_parquet(tr, path, gate=lambda: enforce_trajectory(tr, recipe, what="the trajectory"))
 
 
 def _gcode(tr: "Trajectory", recipe: "Recipe", path: Path) -> None:

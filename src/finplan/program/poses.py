@@ -6,7 +6,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any, Callable, TextIO
 
 import numpy as np
 
@@ -254,16 +254,52 @@ def parquet_table(tr: "Trajectory"):
                                 metadata={PARQUET_META_KEY: json_text(doc).encode("utf-8")})
 
 
-def write_parquet(tr: "Trajectory", path: "str | os.PathLike[str]") -> Path:
+def write_parquet(tr: "Trajectory", path: "str | os.PathLike[str]", gate: "Callable[[], Any] | None" = None) -> Path:
     """Write the trajectory as Parquet (snappy, no dictionary), atomically; lossless: float64 as planned.
 
     Needs pyarrow (the ``parquet`` extra); columns as :func:`parquet_table`.
+
+    gate : the check the file must pass (the machine-limits gate), or None.  It runs beside the
+        write, on this thread, while pyarrow writes the temporary file on another; the file takes
+        ``path``'s name only after both ended well.  If the gate raises, its error is raised once
+        the write has stopped, the temporary file is removed and ``path`` is left as it was.
     """
     _, pq = _pyarrow()
     table = parquet_table(tr)
     with atomic_write(path, "wb") as fh:  # the disk write started as it goes (the final fsync has little left)
-        pq.write_table(table, WritebackFile(fh), compression="snappy", use_dictionary=False)
+        def write() -> None:
+            pq.write_table(table, WritebackFile(fh), compression="snappy", use_dictionary=False)
+
+        if gate is None:
+            write()
+        else:
+            _beside(write, gate)
     return Path(path)
+
+
+def _beside(work: "Callable[[], Any]", gate: "Callable[[], Any]") -> None:
+    """``work()`` on a second thread while ``gate()`` runs on this one; both end before this returns.
+
+    The gate's error comes first (the work's output is then discarded by the caller), then the work's.
+    """
+    import threading
+
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            work()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+            failed.append(exc)
+
+    t = threading.Thread(target=run, name="finplan-write", daemon=True)
+    t.start()
+    try:
+        gate()
+    finally:
+        t.join()
+    if failed:
+        raise failed[0]
 
 
 def read_parquet(path: str | os.PathLike[str]) -> "Trajectory":
