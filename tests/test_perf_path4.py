@@ -171,3 +171,72 @@ def test_embree_rays_bit_for_bit() -> None:
         _fastgeom.embree_rays(o, origin, scale, 0, len(o), out)
         ref = ((np.array(o, dtype=np.float64) - origin) * scale).astype(np.float32)
     assert _same(out, ref)
+
+
+# --- the trapezoid's blended time law -------------------------------------------------------------
+
+
+def _timings_equal(a, b) -> None:
+    for f in ("t0_s", "s0_mm", "v0_mm_s", "a0_mm_s2", "j_mm_s3", "dur_s", "move_t_s", "move_s_mm"):
+        assert _same(getattr(a, f), getattr(b, f)), f
+    assert a.phases.keys() == b.phases.keys()
+    for k in a.phases:
+        assert _same(a.phases[k], b.phases[k]), k
+
+
+def _blend_both(monkeypatch, h, v_max, a_max, v):
+    from finplan.trajectory import timing
+
+    fast = timing._blend(h, v_max, a_max, None, False, v)
+    with monkeypatch.context() as m:
+        m.setattr(timing, "_fg", None)
+        ref = timing._blend(h, v_max, a_max, None, False, v)
+    return fast, ref
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("per_move", [False, True])
+def test_trapezoid_blend_bit_for_bit(monkeypatch, seed, per_move) -> None:
+    from finplan.trajectory.timing import junction_speeds
+
+    rng = np.random.default_rng(seed)
+    m = 3000
+    h = rng.choice([0.01, 0.3, 1.0, 5.0, 40.0], m) * rng.uniform(0.5, 1.5, m)
+    corner = rng.uniform(0.0, np.pi, m - 1)
+    v_max = rng.uniform(5.0, 50.0, m) if per_move else 30.0
+    vj = junction_speeds(corner, 30.0, 500.0, 0.01)
+    vb = np.minimum(np.minimum(vj, v_max[:-1]), v_max[1:]) if per_move else np.minimum(vj, v_max)
+    v = np.r_[0.0, vb, 0.0]
+    _timings_equal(*_blend_both(monkeypatch, h, v_max, 500.0, v))
+
+
+def test_trapezoid_time_law_of_recipes(monkeypatch) -> None:
+    """time_toolpath of the STL and the NURBS die recipes (blended corners), compiled and numpy."""
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.trajectory import timing
+    from finplan.trajectory.build import motion_for, time_toolpath
+
+    for name, sets in (("die-stl-hilbert.yaml", ["path.order=6"]), ("die-hilbert4.yaml", []),
+                       ("die-zigzag.yaml", [])):
+        r = load_recipe(ROOT / "recipes" / name, sets)
+        tp = plan(r).toolpath
+        motion = motion_for(r)
+        fast = time_toolpath(tp, motion)
+        with monkeypatch.context() as m:
+            m.setattr(timing, "_fg", None)
+            ref = time_toolpath(tp, motion)
+        _timings_equal(fast, ref)
+
+
+def test_trapezoid_phases_refusals_reach_numpy() -> None:
+    """The compiled phases hand the moves numpy refuses back (numpy then raises, naming the move)."""
+    from finplan import _fastgeom
+    from finplan.tolerances import TOL
+
+    h = np.array([1.0, 1.0, 0.001])
+    out = [np.empty(3) for _ in range(3)]
+    for v, bad in (([0.0, 60.0, 10.0, 0.0], 0), ([0.0, 10.0, 0.5, 0.0], -1), ([0.0, 10.0, 29.0, 0.0], 2)):
+        got = _fastgeom.trapezoid_phases(h, np.array([30.0]), np.array([900.0]), 500.0, TOL.speed_change_rel,
+                                         np.array(v), *out)
+        assert got == bad

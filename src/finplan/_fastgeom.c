@@ -484,6 +484,231 @@ done:
     return result;
 }
 
+/* --- time laws (trajectory.timing, the trapezoid) ----------------------------------------------- */
+
+/* libm's pow, called: compilers fold pow(x, 2.0) into x * x, which differs from glibc's pow in the last
+ * bit on about 0.1 % of values (timing._sq calls pow through numpy.float_power, as the scalar code did) */
+static double (*volatile libm_pow)(double, double) = pow;
+
+/* numpy's minimum and maximum of two floats: a NaN wins */
+static inline double np_min(double a, double b) { return (a <= b || isnan(a)) ? a : (isnan(b) ? b : b); }
+static inline double np_max(double a, double b) { return (a >= b || isnan(a)) ? a : (isnan(b) ? b : b); }
+
+/* a buffer of float64 that is one value (broadcast) or one per row */
+typedef struct {
+    const double *p;
+    Py_ssize_t step;
+} Bcast;
+
+static int bcast_of(const char *fn, const char *name, Py_buffer *b, Py_ssize_t rows, Bcast *out) {
+    out->p = (const double *)b->buf;
+    if (b->len == 8) {
+        out->step = 0;
+        return 0;
+    }
+    out->step = 1;
+    return check_buf(fn, name, b, rows, 8);
+}
+
+/* sweep_trapezoid(bound, h, amax, vmax, reach_rel, out) -> None
+ * The pass x[0] = bound[0], x[i + 1] = min(bound[i + 1], min(vmax_i, sqrt(pow(x[i], 2) + 2 amax h[i]) (1 - reach_rel)))
+ * (timing._sweep with the trapezoid's _reach_many); vmax: one float64 or one per move. */
+static PyObject *sweep_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer bound, h, vmax, out;
+    double amax, reach_rel;
+    if (!PyArg_ParseTuple(args, "y*y*dy*dw*", &bound, &h, &amax, &vmax, &reach_rel, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t m = h.len / 8;
+    Bcast vm;
+    if (check_buf("sweep_trapezoid", "bound", &bound, m + 1, 8) || check_buf("sweep_trapezoid", "out", &out, m + 1, 8)
+        || bcast_of("sweep_trapezoid", "vmax", &vmax, m, &vm) < 0)
+        goto done;
+    {
+        const double *bd = (const double *)bound.buf, *hh = (const double *)h.buf;
+        double *x = (double *)out.buf;
+        const double two_a = 2 * amax, keep = 1 - reach_rel;
+        Py_BEGIN_ALLOW_THREADS
+        x[0] = bd[0];
+        for (Py_ssize_t i = 0; i < m; i++) {
+            const double r = np_min(vm.p[i * vm.step], sqrt(libm_pow(x[i], 2.0) + two_a * hh[i]) * keep);
+            x[i + 1] = np_min(bd[i + 1], r);
+        }
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&bound);
+    PyBuffer_Release(&h);
+    PyBuffer_Release(&vmax);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> -1, or the first move numpy must
+ * refuse (timing._trapezoid_phases_many: a start or end speed above the feed, a change too steep for the
+ * move); v: (m + 1,) the corner speeds (v0 = v[:-1], v1 = v[1:]); vmax, vmax2 (= vmax ** 2 as the
+ * reference computes it): one float64 or one per move. */
+static PyObject *trapezoid_phases(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer h, vmax, vmax2, v, ta, tv, td;
+    double amax, rel;
+    if (!PyArg_ParseTuple(args, "y*y*y*ddy*w*w*w*", &h, &vmax, &vmax2, &amax, &rel, &v, &ta, &tv, &td))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t m = h.len / 8;
+    Bcast vm, vm2;
+    if (bcast_of("trapezoid_phases", "vmax", &vmax, m, &vm) < 0 || bcast_of("trapezoid_phases", "vmax2", &vmax2, m, &vm2) < 0
+        || check_buf("trapezoid_phases", "v", &v, m + 1, 8) || check_buf("trapezoid_phases", "ta", &ta, m, 8)
+        || check_buf("trapezoid_phases", "tv", &tv, m, 8) || check_buf("trapezoid_phases", "td", &td, m, 8))
+        goto done;
+    {
+        const double *hh = (const double *)h.buf, *vv_ = (const double *)v.buf;
+        double *oa = (double *)ta.buf, *ov = (double *)tv.buf, *od = (double *)td.buf;
+        Py_ssize_t bad = -1;
+        const double keep = 1 - rel;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < m; i++) {
+            const double vx = vm.p[i * vm.step];
+            if (vv_[i] > vx || vv_[i + 1] > vx) {
+                bad = i;
+                break;
+            }
+        }
+        for (Py_ssize_t i = 0; i < m && bad < 0; i++) {
+            const double v0 = vv_[i], v1 = vv_[i + 1], hi = hh[i];
+            const double s0 = libm_pow(v0, 2.0), s1 = libm_pow(v1, 2.0);
+            if (hi * amax < fabs(s1 - s0) / 2.0 * keep) {
+                bad = i;
+                break;
+            }
+            const double sq = (s0 + s1) / 2.0;
+            const double vx = vm.p[i * vm.step];
+            const double vv = (hi * amax >= vm2.p[i * vm2.step] - sq) ? vx : sqrt(hi * amax + sq);
+            const double a = np_max(vv - v0, 0.0) / amax, d = np_max(vv - v1, 0.0) / amax;
+            double t = np_max(0.0, hi / vv - a / 2.0 * (1 + v0 / vv) - d / 2.0 * (1 + v1 / vv));
+            oa[i] = a;
+            od[i] = d;
+            ov[i] = vv > 0 ? t : 0.0;
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromSsize_t(bad);
+    }
+done:
+    PyBuffer_Release(&h);
+    PyBuffer_Release(&vmax);
+    PyBuffer_Release(&vmax2);
+    PyBuffer_Release(&v);
+    PyBuffer_Release(&ta);
+    PyBuffer_Release(&tv);
+    PyBuffer_Release(&td);
+    return result;
+}
+
+/* assemble_trapezoid(ta, tv, td, amax, v0, count_only, t0, s0, vs, as, dd, move_t, move_s) -> kept segments
+ * timing._assemble_cols for the trapezoid (3 segments of zero jerk, accelerations amax, 0, -amax): each
+ * move's state integrated over its segments, the moves' start times and arc lengths summed in order,
+ * the segments of positive duration written (the jerk column is all zero); count_only: the count only. */
+static PyObject *assemble_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer ta, tv, td, v0b, t0b, s0b, vsb, asb, ddb, mtb, msb;
+    double amax;
+    int count_only;
+    if (!PyArg_ParseTuple(args, "y*y*y*dy*pw*w*w*w*w*w*w*", &ta, &tv, &td, &amax, &v0b, &count_only, &t0b, &s0b, &vsb,
+                          &asb, &ddb, &mtb, &msb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t m = ta.len / 8;
+    if (check_buf("assemble_trapezoid", "tv", &tv, m, 8) || check_buf("assemble_trapezoid", "td", &td, m, 8)
+        || check_buf("assemble_trapezoid", "v0", &v0b, m, 8))
+        goto done;
+    {
+        const double *col[3] = {(const double *)ta.buf, (const double *)tv.buf, (const double *)td.buf};
+        const double *v0 = (const double *)v0b.buf;
+        Py_ssize_t kept = 0;
+        for (Py_ssize_t i = 0; i < m; i++)
+            for (int c = 0; c < 3; c++)
+                kept += np_max(col[c][i], 0.0) > 0;
+        if (!count_only) {
+            if (check_buf("assemble_trapezoid", "t0", &t0b, kept, 8) || check_buf("assemble_trapezoid", "s0", &s0b, kept, 8)
+                || check_buf("assemble_trapezoid", "vs", &vsb, kept, 8) || check_buf("assemble_trapezoid", "as", &asb, kept, 8)
+                || check_buf("assemble_trapezoid", "dd", &ddb, kept, 8)
+                || check_buf("assemble_trapezoid", "move_t", &mtb, m + 1, 8)
+                || check_buf("assemble_trapezoid", "move_s", &msb, m + 1, 8))
+                goto done;
+            double *t0 = (double *)t0b.buf, *s0 = (double *)s0b.buf, *vs = (double *)vsb.buf, *as = (double *)asb.buf;
+            double *dd = (double *)ddb.buf, *mt = (double *)mtb.buf, *ms = (double *)msb.buf;
+            const double acc[3] = {amax, 0.0, -amax};
+            int at_rest = 1;
+            for (Py_ssize_t i = 0; i < m; i++)
+                if (v0[i] != 0.0) {
+                    at_rest = 0;
+                    break;
+                }
+            Py_BEGIN_ALLOW_THREADS
+            Py_ssize_t pos = 0;
+            mt[0] = 0.0;
+            ms[0] = 0.0;
+            for (Py_ssize_t i = 0; i < m; i++) {
+                double tr[4], sr[4], vr[4], dv[3];
+                tr[0] = 0.0;
+                sr[0] = 0.0;
+                vr[0] = v0[i];
+                double cum = 0.0;
+                for (int c = 0; c < 3; c++) {
+                    const double d = np_max(col[c][i], 0.0);
+                    const double a = acc[c];
+                    const double v = vr[c];
+                    const double d2 = d * d;
+                    double ds, ss;
+                    if (a == 0.0) {
+                        ds = 0.0;
+                        ss = (c || !at_rest) ? v * d : 0.0;
+                    } else {
+                        ds = a * d;
+                        ss = v * d + (0.5 * a) * d2;
+                    }
+                    tr[c + 1] = tr[c] + d;
+                    sr[c + 1] = sr[c] + ss;
+                    if (at_rest)
+                        vr[c + 1] = vr[c] + ds;
+                    else {
+                        cum = c == 0 ? ds : cum + ds;
+                        vr[c + 1] = v0[i] + cum;
+                    }
+                    dv[c] = d;
+                }
+                mt[i + 1] = mt[i] + tr[3];
+                ms[i + 1] = ms[i] + sr[3];
+                for (int c = 0; c < 3; c++) {
+                    if (dv[c] > 0) {
+                        t0[pos] = tr[c] + mt[i];
+                        s0[pos] = sr[c] + ms[i];
+                        vs[pos] = vr[c];
+                        as[pos] = acc[c];
+                        dd[pos] = dv[c];
+                        pos++;
+                    }
+                }
+            }
+            Py_END_ALLOW_THREADS
+        }
+        result = PyLong_FromSsize_t(kept);
+    }
+done:
+    PyBuffer_Release(&ta);
+    PyBuffer_Release(&tv);
+    PyBuffer_Release(&td);
+    PyBuffer_Release(&v0b);
+    PyBuffer_Release(&t0b);
+    PyBuffer_Release(&s0b);
+    PyBuffer_Release(&vsb);
+    PyBuffer_Release(&asb);
+    PyBuffer_Release(&ddb);
+    PyBuffer_Release(&mtb);
+    PyBuffer_Release(&msb);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
@@ -492,6 +717,11 @@ static PyMethodDef methods[] = {
      "frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> the chunk's flip parity (0 or 1)"},
     {"mesh_hits", mesh_hits, METH_VARARGS,
      "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},
+    {"sweep_trapezoid", sweep_trapezoid, METH_VARARGS, "sweep_trapezoid(bound, h, amax, vmax, reach_rel, out) -> None"},
+    {"trapezoid_phases", trapezoid_phases, METH_VARARGS,
+     "trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> -1 or the first refused move"},
+    {"assemble_trapezoid", assemble_trapezoid, METH_VARARGS,
+     "assemble_trapezoid(ta, tv, td, amax, v0, count_only, t0, s0, vs, as, dd, move_t, move_s) -> kept segments"},
     {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},
     {NULL, NULL, 0, NULL}};
 

@@ -27,6 +27,11 @@ from .._types import FloatArray
 from ..errors import InfeasiblePlanError, PathError
 from ..tolerances import TINY, TOL
 
+try:  # the optional compiled trapezoid passes (setup.py builds them where a C compiler is found): the same bits
+    from .. import _fastgeom as _fg
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _fg = None
+
 
 @dataclass(frozen=True)
 class MotionState:
@@ -744,6 +749,10 @@ def _blend(h: FloatArray, v_max: Any, a_max: float, j_max: float | None, jerk: b
     (:func:`_trapezoid_phases_many`, :func:`_jerk_phases_many`) do on whole arrays
     what :func:`_blend_reference` does move by move, with the same bits.
     """
+    if not jerk and _fg is not None:
+        fast = _blend_trapezoid_compiled(h, v_max, a_max, v)
+        if fast is not None:
+            return fast
     jm = j_max if jerk else None
     v = _sweep(v, h, a_max, jm, v_max)  # forward: reachable from the previous corner
     v_rev = v_max[::-1].copy() if np.ndim(v_max) else v_max
@@ -755,6 +764,34 @@ def _blend(h: FloatArray, v_max: Any, a_max: float, j_max: float | None, jerk: b
     phases = _trapezoid_phases_many(h, v_max, a_max, v[:-1], v[1:])
     return _assemble_cols([phases["Ta"], phases["Tv"], phases["Td"]], np.zeros(3), np.array([a_max, 0.0, -a_max]),
                           v[:-1], phases)
+
+
+def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v: FloatArray) -> PathTiming | None:
+    """:func:`_blend` for the trapezoid by the compiled passes of :mod:`finplan._fastgeom`: the sweeps as the
+    sequential recurrence that :func:`_sweep` is the fixed point of, the phases and the assembly of
+    :func:`_trapezoid_phases_many` and :func:`_assemble_cols` row by row, the same bits.  None where numpy
+    must decide (a move it refuses, a path that never moves)."""
+    h = np.ascontiguousarray(h, dtype=float)
+    m = len(h)
+    vm = np.ascontiguousarray(v_max, dtype=float) if np.ndim(v_max) else np.array([float(v_max)])
+    fwd = np.empty(m + 1)
+    _fg.sweep_trapezoid(np.ascontiguousarray(v, dtype=float), h, float(a_max), vm, TOL.reach_rel, fwd)
+    back = np.empty(m + 1)
+    _fg.sweep_trapezoid(fwd[::-1].copy(), h[::-1].copy(), float(a_max), vm[::-1].copy(), TOL.reach_rel, back)
+    v = back[::-1].copy()
+    vm2 = np.ascontiguousarray(v_max ** 2, dtype=float) if np.ndim(v_max) else np.array([v_max ** 2])
+    ta, tv, td = np.empty(m), np.empty(m), np.empty(m)
+    if _fg.trapezoid_phases(h, vm, vm2, float(a_max), TOL.speed_change_rel, v, ta, tv, td) >= 0:
+        return None  # numpy names the refused move
+    v0 = v[:-1].copy()
+    none = bytearray()
+    kept = _fg.assemble_trapezoid(ta, tv, td, float(a_max), v0, True, none, none, none, none, none, none, none)
+    if kept == 0:
+        return None
+    t0, s0, vs, as_, dd = (np.empty(kept) for _ in range(5))
+    move_t, move_s = np.empty(m + 1), np.empty(m + 1)
+    _fg.assemble_trapezoid(ta, tv, td, float(a_max), v0, False, t0, s0, vs, as_, dd, move_t, move_s)
+    return PathTiming(t0, s0, vs, as_, np.zeros(kept), dd, move_t, move_s, {"Ta": ta, "Tv": tv, "Td": td})
 
 
 def _blend_reference(h: FloatArray, v_max: float, a_max: float, j_max: float, jerk: bool,

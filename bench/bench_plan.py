@@ -1,0 +1,125 @@
+"""The plan's per-point stages on the die STL: compiled (finplan._fastgeom) against the numpy reference.
+
+    python bench/bench_plan.py [--repeat 3] [--orders 6 9]
+
+Prints, for the STL recipe at two Hilbert orders, the marginal cost per path point (high order less
+low order) of the whole plan and of its stages - the toolpath (layout, projection), the time law, the
+sampling, the tool frames - with the compiled stages and with the numpy reference (the same bits),
+beside the raw ray cast of the same points measured in the same run: trimesh's ``intersects_id``
+(the reference of bench_commands.py [2b]) and the bare embree scene.  Ratios only; the load is printed.
+The goal (issue 12): the command's marginal within 3x the raw cast, so the plan's near 2x or less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import best_of_each, load  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+STL_RECIPE = ROOT / "recipes" / "die-stl-hilbert.yaml"
+
+
+@contextlib.contextmanager
+def numpy_reference():
+    """The compiled stages switched off (each module's ``_fg``): the numpy reference runs."""
+    from finplan.geometry import mesh
+    from finplan.trajectory import spin, timing
+
+    mods = [m for m in (mesh, spin, timing) if hasattr(m, "_fg")]
+    saved = [m._fg for m in mods]
+    try:
+        for m in mods:
+            m._fg = None
+        yield
+    finally:
+        for m, s in zip(mods, saved):
+            m._fg = s
+
+
+def stage_fns(order: int) -> tuple[dict, int, object]:
+    """The stage functions of the STL recipe's plan at ``order`` (inputs made once), and its point count."""
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.toolpaths import generate_toolpath
+    from finplan.trajectory.build import _sample, motion_for, time_toolpath
+    from finplan.trajectory.spin import spin_frames
+
+    r = load_recipe(STL_RECIPE, [f"path.order={order}"])
+    p = plan(r)
+    motion = motion_for(r)
+    tp = p.toolpath
+    timing = time_toolpath(tp, motion)
+    dwell = np.zeros(max(tp.n_moves - 1, 0))
+    smp = _sample(tp, motion, timing, dwell)
+    fns = {"plan": lambda: plan(r),
+           "toolpath": lambda: generate_toolpath(p.surface, r.path, r.tool),
+           "time law": lambda: time_toolpath(tp, motion),
+           "sampling": lambda: _sample(tp, motion, timing, dwell),
+           "frames": lambda: spin_frames(smp["pts"], smp["nrm"], smp["brk"], r.path.spin, r.path.spin_ref)}
+    return fns, tp.n, p
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--orders", type=int, nargs=2, default=(6, 9))
+    args = ap.parse_args()
+    warnings.simplefilter("ignore")
+    from finplan.trajectory.heap import keep_freed_memory
+    from finplan.trajectory.spin import HAVE_COMPILED
+
+    keep_freed_memory()
+    lo, hi = args.orders
+    f_lo, n_lo, _ = stage_fns(lo)
+    f_hi, n_hi, p_hi = stage_fns(hi)
+    surf = p_hi.surface
+    xy = p_hi.toolpath.points_mm[:, :2]
+    top = surf.bounds_mm[1][2]
+    origins = np.column_stack([xy, np.full(len(xy), top + 1.0)])
+    dirs = np.tile([0.0, 0.0, -1.0], (len(xy), 1))
+    ray = surf.mesh.ray
+    scene = surf._own_embree() if hasattr(surf, "_own_embree") else None
+    fns = {"ray": lambda: ray.intersects_id(origins, dirs, multiple_hits=False, return_locations=False)}
+    if scene is not None:
+        sc = ((origins - scene.origin) * scene.scale).astype(np.float32)
+        d32 = dirs.astype(np.float32)
+        fns["embree"] = lambda: scene.scene.run(sc, d32)
+    for k in f_hi:
+        fns[f"{k}@hi"] = f_hi[k]
+        fns[f"{k}@lo"] = f_lo[k]
+    print(f"bench_plan: the die STL recipe, Hilbert order {hi} ({n_hi:,} path points) less order {lo} "
+          f"({n_lo:,}); compiled stages built: {HAVE_COMPILED}; {load()}")
+    c0 = time.process_time()
+    fast = best_of_each(fns, args.repeat)
+    with numpy_reference():
+        ref = best_of_each({k: v for k, v in fns.items() if "@" in k}, args.repeat)
+    cpu = time.process_time() - c0
+    dn = n_hi - n_lo
+    per_ray = fast["ray"] / len(xy)
+    print(f"  raw ray cast of the {len(xy):,} points: intersects_id {per_ray * 1e6:.3f} us a point"
+          + (f", the bare embree scene {fast['embree'] / len(xy) * 1e6:.3f} us a point" if "embree" in fast else ""))
+    print(f"  {'stage':10s} {'compiled':>22s} {'numpy reference':>22s}   marginal per point, x the raw cast "
+          f"(intersects_id)")
+    for k in f_hi:
+        mf = (fast[f"{k}@hi"] - fast[f"{k}@lo"]) / dn
+        mr = (ref[f"{k}@hi"] - ref[f"{k}@lo"]) / dn
+        print(f"  {k:10s} {mf * 1e6:8.3f} us = {mf / per_ray:5.2f}x {mr * 1e6:10.3f} us = {mr / per_ray:5.2f}x   "
+              f"(order {hi}: {fast[f'{k}@hi']:.4f} s vs {ref[f'{k}@hi']:.4f} s; {mr / mf if mf > 0 else float('inf'):.1f}x "
+              f"faster)")
+    plan_per = (fast["plan@hi"] - fast["plan@lo"]) / dn
+    print(f"  the plan's marginal: {plan_per * 1e6:.3f} us a point = {plan_per / per_ray:.2f}x the raw cast "
+          f"(target about 0.35 us, so that the command can reach 3x)")
+    print(f"  CPU time of the timed rounds {cpu:.2f} s; {load()}")
+
+
+if __name__ == "__main__":
+    main()
