@@ -96,3 +96,73 @@ def test_the_command_refuses_a_trajectory_over_the_limits_and_writes_nothing(tmp
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("Error:") and "max_feed_mm_s" in lines[0]
     assert _leftovers(tmp_path) == []
+
+
+# ---- the limits gate's G-code reader: one compiled pass over the text against the array reader ----
+
+from finplan.program import gcode_read as GR  # noqa: E402
+
+needs_compiled = pytest.mark.skipif(GR._move_words is None, reason="finplan._fastfmt not built")
+
+
+def _same_words(a, b):
+    """Two _line_words results: the same line count and the same bits in every array."""
+    assert a[0] == b[0]
+    for x, y in zip([*a[1], a[2], *a[3]], [*b[1], b[2], *b[3]]):
+        assert x.shape == y.shape and np.array_equal(x.view(np.int64), y.view(np.int64))
+
+
+@needs_compiled
+@pytest.mark.parametrize("name", ["die-hilbert5.yaml", "die-stl-hilbert.yaml", "die-zigzag.yaml", "violin-nurbs.yaml", "saddle-gcode.yaml"])
+def test_the_compiled_words_of_written_programs_are_the_array_readers(name, tmp_path):
+    from finplan.program.gcode import gcode_program
+
+    path = RECIPES / name
+    if not path.exists():
+        pytest.skip(f"{name} not shipped")
+    r = load_recipe(path, ["path.order=3"] if "hilbert" in name else [])
+    text = gcode_program(plan(r).trajectory, r)
+    got = GR._line_words_compiled(text)
+    assert got is not None
+    _same_words(got, GR._line_words(text))
+
+
+@needs_compiled
+@pytest.mark.parametrize("text", [
+    "", "\n", "G1 X1", "G1 X1\n", "g1 x-1.5 y .5 z+2.\nF600", "G0X1Y2Z3\r\nG1 F1200 X4\rX5\x0bX6\x0cX7\x1cX8\x1dX9\x1eX10",
+    "(a(b)c) X1 (X2) ;X3 (\nG1 X(c)4 Y5 ; (Y6)\n((X7)) X8", "G1 X1 ;(x)\n(;) X2\nG91 G1 X1 X2\nG90 G20 X1 G21 X2",
+    "G93 G1 X1 F2\nG94 G1 X3 F4", "G61.1 G1 X1\nG64 P0.01 G1 X2\nG17 G0 X3", "X\nG\nF.\nX-.\nY+", "G1 X1 X2 X3 F1 F2",
+    "G2 X1 Y1 I1 J0\nG3 X0 Y0 R1", "G 1 X 1 . 5", "GX1 G-1 X2", "G1 X00001.50000 Y-0.0 Z-0", "\n\n\nG1 X1\n\n",
+    "N10 G1 X1 (unclosed\nN20 G1 X2)", "G1 X1\r\n\r\nG1 X2\r", "M3 S1000\nT1 M6\nG1 X1 E5 A1 B2",
+])
+def test_the_compiled_words_of_edge_cases_are_the_array_readers(text):
+    got = GR._line_words_compiled(text)
+    assert got is not None, text
+    _same_words(got, GR._line_words(text))
+
+
+@needs_compiled
+@pytest.mark.parametrize("text", ["G1 X1.12345678901234567", "G0.95 X1", "G1.0000001 X1", "G20.04 X1", "G1 X1 é",
+                                  "G1 X\u0661"])
+def test_the_compiled_reader_declines_what_the_array_reader_must_decide(text):
+    assert GR._line_words_compiled(text) is None
+    mv = GR.move_arrays(text)  # the array reader reads it
+    assert len(mv.line) <= 1
+
+
+@needs_compiled
+def test_the_compiled_words_of_random_programs_are_the_array_readers():
+    rng = np.random.default_rng(12)
+    pieces = ["G0", "G1", "G2", "G3", "G20", "G21", "G90", "G91", "G93", "G94", "G61.1", "G64", "g1", "X", "Y", "Z",
+              "F", "x", "f", "-", "+", ".", " ", "  ", "(", ")", ";", "\n", "\r\n", "\r", "\x0c", "1", "25", "0.5",
+              "7.", ".25", "-3.125", "M3", "S", "N", "I", "J", "P0.01", "(note)", "((a)", "a)"]
+    read = 0
+    for _ in range(300):
+        text = "".join(rng.choice(pieces, size=int(rng.integers(1, 80))).tolist())
+        got = GR._line_words_compiled(text)
+        if got is None:  # declined (a G value near a modal code): the array reader reads it
+            continue
+        read += 1
+        _same_words(got, GR._line_words(text))
+        assert got[0] == len(text.splitlines())
+    assert read >= 250

@@ -2,7 +2,7 @@
  *
  * An optional speed-up (setup.py builds it where a C compiler is found).  Each function has a Python
  * reference that stays the fallback where this module was not built, and the tests compare the two
- * byte for byte (tests/test_perf_path3.py).  Every loop runs with the GIL released, so callers may
+ * byte for byte (tests/test_perf_path3.py, test_perf_path5.py).  Every loop runs with the GIL released, so callers may
  * run several at once on threads.
  *
  *   format_rows   rows of float64/int64 columns as CSV or JSON rows: '%.<d>f' % x (NaN the empty
@@ -12,6 +12,8 @@
  *                 per-row leads and tails from small tables; reference: gcode._move_lines.
  *   scan_numbers  the number after each G-code word's letter; reference: gcode_read._scan_chunk.
  *   parse_csv_numbers  the numbers of a plain trajectory CSV; reference: pandas.read_csv.
+ *   move_words    per line of a G-code text, the last X Y Z F word and modal G code the limits gate
+ *                 reads (count_lines: its lines); reference: gcode_read._line_words.
  *
  * A formatting call fills a caller's buffer and starts a row only while the buffer has room for its
  * longest possible text, so it may stop early: the returned next row says where to go on.
@@ -573,6 +575,222 @@ done:
     return result;
 }
 
+/* ---- G-code moves: the words of the limits gate's reader, line by line (gcode_read.move_arrays) ---- */
+
+/* Byte classes of a G-code line: 1 the line breaks of str.splitlines() in an ASCII text (\n, \r (\r\n is
+ * one), \v, \f, \x1c, \x1d, \x1e), 2 a byte over 127, 3 '(' and ';' (a comment), 4 ' ' and a-z. */
+static unsigned char BYTE_CLASS[256];
+
+static void init_byte_class(void) {
+    static const unsigned char breaks[] = {'\n', '\r', 0x0b, 0x0c, 0x1c, 0x1d, 0x1e};
+    for (int c = 128; c < 256; c++)
+        BYTE_CLASS[c] = 2;
+    for (size_t k = 0; k < sizeof breaks; k++)
+        BYTE_CLASS[breaks[k]] = 1;
+    BYTE_CLASS['('] = BYTE_CLASS[';'] = 3;
+    BYTE_CLASS[' '] = 4;
+    for (int c = 'a'; c <= 'z'; c++)
+        BYTE_CLASS[c] = 4;
+}
+
+static inline int is_break(unsigned char c) { return BYTE_CLASS[c] == 1; }
+
+/* Lines of an ASCII text as str.splitlines() cuts it (a break at the very end opens no line). */
+static Py_ssize_t count_lines_of(const unsigned char *b, Py_ssize_t len) {
+    Py_ssize_t n = 0, i = 0;
+    while (i < len) {
+        while (i < len && !is_break(b[i]))
+            i++;
+        n++;
+        if (i < len) {
+            if (b[i] == '\r' && i + 1 < len && b[i + 1] == '\n')
+                i++;
+            i++;
+        }
+    }
+    return n;
+}
+
+static PyObject *count_lines(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer text;
+    if (!PyArg_ParseTuple(args, "y*", &text))
+        return NULL;
+    Py_ssize_t n;
+    Py_BEGIN_ALLOW_THREADS
+    n = count_lines_of((const unsigned char *)text.buf, text.len);
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&text);
+    return PyLong_FromSsize_t(n);
+}
+
+/* the modal groups the gate reads from G words: codes, and the per-line output each one goes to */
+static const double MODAL_CODE[10] = {0, 1, 2, 3, 20, 21, 90, 91, 93, 94};
+static const int MODAL_GROUP[10] = {0, 0, 0, 0, 1, 1, 2, 2, 3, 3};
+
+/* 0: read; -1: not for this reader (a byte over 127, a number of more than 15 digits, a G value within
+ * 0.05 of a modal code but not equal to it, where Python's round(v, 1) decides) */
+static int move_words_of(const unsigned char *b, Py_ssize_t len, unsigned char *line, Py_ssize_t n_lines,
+                         double *const out[8]) {
+    Py_ssize_t row = 0, i = 0;
+    while (i < len) {
+        Py_ssize_t a = i;
+        unsigned char seen = 0; /* bit 1 << class of the line's bytes */
+        unsigned char cls;
+        while (i < len && (cls = BYTE_CLASS[b[i]]) != 1) {
+            seen |= (unsigned char)(1u << cls);
+            i++;
+        }
+        const Py_ssize_t e = i;
+        if (i < len) {
+            if (b[i] == '\r' && i + 1 < len && b[i + 1] == '\n')
+                i++;
+            i++;
+        }
+        if (row >= n_lines || (seen & (1u << 2)))
+            return -1;
+        Py_ssize_t W = 0;
+        if (!(seen & (1u << 3))) { /* no comment: upper case, spaces removed, in one copy */
+            if (!(seen & (1u << 4))) {
+                memcpy(line, b + a, (size_t)(e - a));
+                W = e - a;
+            } else {
+                for (Py_ssize_t k = a; k < e; k++) {
+                    unsigned char c = b[k];
+                    if (c == ' ')
+                        continue;
+                    if (c >= 'a' && c <= 'z')
+                        c = (unsigned char)(c - 32);
+                    line[W++] = c;
+                }
+            }
+            goto words;
+        }
+        /* comments: re.sub(r"\([^()\n]*\)", "") left to right, then ";" to the line's end */
+        Py_ssize_t L = 0;
+        for (Py_ssize_t k = a; k < e; k++) {
+            if (b[k] == '(') {
+                Py_ssize_t j = k + 1;
+                while (j < e && b[j] != '(' && b[j] != ')')
+                    j++;
+                if (j < e && b[j] == ')') {
+                    k = j;
+                    continue;
+                }
+            }
+            line[L++] = b[k];
+        }
+        for (Py_ssize_t k = 0; k < L; k++) {
+            if (line[k] == ';') {
+                L = k;
+                break;
+            }
+        }
+        /* upper case, spaces removed */
+        for (Py_ssize_t k = 0; k < L; k++) {
+            unsigned char c = line[k];
+            if (c == ' ')
+                continue;
+            if (c >= 'a' && c <= 'z')
+                c = (unsigned char)(c - 32);
+            line[W++] = c;
+        }
+    words:
+        for (int o = 0; o < 8; o++)
+            out[o][row] = NAN;
+        for (Py_ssize_t k = 0; k < W; k++) {
+            const unsigned char c = line[k];
+            int slot;
+            switch (c) {
+            case 'X': slot = 0; break;
+            case 'Y': slot = 1; break;
+            case 'Z': slot = 2; break;
+            case 'F': slot = 3; break;
+            case 'G': slot = 4; break;
+            default: continue;
+            }
+            /* the number after the letter: [+-]?(\d+\.?\d*|\.\d+), as scan_numbers reads it */
+            Py_ssize_t j = k + 1;
+            int negative = 0;
+            if (j < W && (line[j] == '+' || line[j] == '-')) {
+                negative = line[j] == '-';
+                j++;
+            }
+            uint64_t m = 0;
+            int d1 = 0, d2 = 0;
+            while (j < W && line[j] >= '0' && line[j] <= '9') {
+                if (d1 < FAST_DIGITS + 1)
+                    m = m * 10 + (uint64_t)(line[j] - '0');
+                d1++;
+                j++;
+            }
+            if (j < W && line[j] == '.') {
+                j++;
+                while (j < W && line[j] >= '0' && line[j] <= '9') {
+                    if (d1 + d2 < FAST_DIGITS + 1)
+                        m = m * 10 + (uint64_t)(line[j] - '0');
+                    d2++;
+                    j++;
+                }
+            }
+            if (d1 == 0 && d2 == 0)
+                continue; /* no number: not a word */
+            if (d1 + d2 > FAST_DIGITS)
+                return -1;
+            double v = (double)m / P10[d2];
+            if (negative)
+                v = -v;
+            if (slot < 4) {
+                out[slot][row] = v;
+                continue;
+            }
+            for (int q = 0; q < 10; q++) {
+                if (v == MODAL_CODE[q]) {
+                    out[4 + MODAL_GROUP[q]][row] = v;
+                    break;
+                }
+                if (fabs(v - MODAL_CODE[q]) <= 0.0500001)
+                    return -1;
+            }
+        }
+        row++;
+    }
+    return row == n_lines ? 0 : -1;
+}
+
+/* move_words(text, line_buf, x, y, z, f, motion, units, distance, feed_mode) -> 0, or -1 where the text
+ * needs the array reader.  text: ASCII bytes; line_buf: a writable scratch of len(text) bytes or more; the
+ * eight outputs: float64 buffers of count_lines(text) rows (the last X, Y, Z and F word of each line and
+ * the last G code of each modal group, NaN where the line has none). */
+static PyObject *move_words(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer text, scratch, o[8];
+    if (!PyArg_ParseTuple(args, "y*w*w*w*w*w*w*w*w*w*", &text, &scratch, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                          &o[6], &o[7]))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = o[0].len / 8;
+    int same = o[0].len % 8 == 0 && scratch.len >= text.len;
+    for (int k = 1; k < 8; k++)
+        same = same && o[k].len == o[0].len;
+    if (!same) {
+        PyErr_SetString(PyExc_ValueError, "move_words: the eight outputs must have one length (8 bytes a line) "
+                                          "and the scratch the text's");
+    } else {
+        double *out[8];
+        for (int k = 0; k < 8; k++)
+            out[k] = (double *)o[k].buf;
+        int rc;
+        Py_BEGIN_ALLOW_THREADS
+        rc = move_words_of((const unsigned char *)text.buf, text.len, (unsigned char *)scratch.buf, n, out);
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromLong(rc);
+    }
+    PyBuffer_Release(&text);
+    PyBuffer_Release(&scratch);
+    for (int k = 0; k < 8; k++)
+        PyBuffer_Release(&o[k]);
+    return result;
+}
+
 /* ---- trajectory CSV in: rows of plain decimal numbers (finplan.program.poses.read_csv's fast path) ---- */
 
 /* parse_csv_numbers(text, start, ncols, numeric, out) -> rows read, or -1 where the text needs pandas.
@@ -732,6 +950,13 @@ static PyMethodDef methods[] = {
      "Rows of ncols comma-separated fields of the ASCII str text from start: plain decimal numbers of at most 15\n"
      "digits (m / 10**k, the float Python reads) or empty (NaN) in the columns numeric marks, one constant text\n"
      "in the others (NaN written), into the float64 buffer out (ncols x rows, column after column)."},
+    {"count_lines", count_lines, METH_VARARGS,
+     "count_lines(text) -> the number of lines str.splitlines() cuts the ASCII bytes text into"},
+    {"move_words", move_words, METH_VARARGS,
+     "move_words(text, line_buf, x, y, z, f, motion, units, distance, feed_mode) -> 0, or -1 (the array reader decides)\n\n"
+     "Per line of the ASCII bytes text (as str.splitlines() cuts it; comments and ';' removed, upper case, no\n"
+     "spaces): the last X, Y, Z and F word and the last G code of the groups 0-3, 20/21, 90/91 and 93/94 into the\n"
+     "float64 outputs of count_lines(text) rows (NaN where none); line_buf: a writable scratch of len(text) bytes."},
     {"scan_numbers", scan_numbers, METH_VARARGS,
      "scan_numbers(text, pos, value, stop, ok, slow) -> None\n\n"
      "For each letter at byte pos[i] (int64) of the ASCII text: the value of the number after it\n"
@@ -745,6 +970,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastfmt",
 
 PyMODINIT_FUNC PyInit__fastfmt(void) {
     init_pairs();
+    init_byte_class();
     PyObject *m = PyModule_Create(&module);
     if (m && PyModule_AddIntConstant(m, "MAX_VALUE_BYTES", MAX_VALUE_BYTES) < 0) {
         Py_DECREF(m);

@@ -956,17 +956,14 @@ def _ascii_words(s: str) -> str:
     return s.translate(table)
 
 
-def move_arrays(text: str) -> ProgramMoves:
-    """Every move of a G-code text with the modal state a controller carries to it, as whole arrays.
+#: the G codes of the modal groups move_arrays reads: motion, units, distance mode, feed mode
+_MODAL_GROUPS = ((0.0, 1.0, 2.0, 3.0), (20.0, 21.0), (90.0, 91.0), (93.0, 94.0))
 
-    The reading of :func:`finplan.limits.check_program`: it never refuses (anything it does not know is
-    passed over), it reads only G (motion 0-3, G90/G91, G20/G21, G93/G94), X Y Z and F, line by line
-    as ``splitlines`` cuts the text, comments ``( ... )`` and ``;`` removed, spaces ignored; an axis
-    never set is NaN (an incremental word sets it as from 0); F is the last one given anywhere
-    (mm/min, in the block's units, under G94; under G93 blocks per minute: the feed is the block's
-    XYZ length times F).  The tokeniser (:func:`scan_words`) and the modal carry (forward fills, the
-    running sums of incremental words) are those of :func:`parse_gcode`; there is no loop per line.
-    """
+
+def _line_words(text: str) -> tuple[int, list[FloatArray], FloatArray, list[FloatArray]]:
+    """The words :func:`move_arrays` reads, per line: ``(n_lines, [x, y, z], f, [motion, units, distance,
+    feed_mode])``, each (n_lines,) the last word of its letter (or the last G code of its modal group) on
+    the line, NaN where it has none.  The reference (array operations on :func:`scan_words`' words)."""
     lines = text.splitlines()
     n_lines = len(lines)
     s = "\n".join(lines)
@@ -986,20 +983,55 @@ def move_arrays(text: str) -> ProgramMoves:
     g_line, g_val = of("G")
     uniq, inv = np.unique(g_val, return_inverse=True)
     g = np.array([round(v, 1) for v in uniq.tolist()], dtype=float)[inv.reshape(-1)] if len(uniq) else g_val
-
-    def mode(codes: tuple[float, ...], default: float) -> FloatArray:
+    groups = []
+    for codes in _MODAL_GROUPS:
         pick = np.isin(g, codes)
-        if not np.any(pick & (g != default)):  # none given, or only the default: the default throughout
-            return np.full(n_lines, default)
-        return _ffill_float(_last_per_line(g_line[pick], g[pick], n_lines, np.nan), default)
-
-    motion = mode((0.0, 1.0, 2.0, 3.0), -1.0)
-    inch = mode((20.0, 21.0), 21.0) == 20
-    absolute = mode((90.0, 91.0), 90.0) == 90
-    inverse = mode((93.0, 94.0), 94.0) == 93
-    f_line, f_val = of("F")
-    feed = _ffill_float(_last_per_line(f_line, f_val, n_lines, np.nan), np.nan)
+        groups.append(_last_per_line(g_line[pick], g[pick], n_lines, np.nan))
     axes = [_last_per_line(*of(ch), n_lines, np.nan) for ch in "XYZ"]
+    return n_lines, axes, _last_per_line(*of("F"), n_lines, np.nan), groups
+
+
+try:  # the optional compiled reader of the same words (setup.py builds it where a C compiler is found)
+    from .._fastfmt import count_lines as _count_lines
+    from .._fastfmt import move_words as _move_words
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _move_words = None
+
+
+def _line_words_compiled(text: str) -> "tuple[int, list[FloatArray], FloatArray, list[FloatArray]] | None":
+    """:func:`_line_words` by one compiled pass over the text (``finplan._fastfmt.move_words``: the same
+    values bit for bit), or None where it declines (not built, a character over 127, a number of more
+    than 15 digits, a G value within 0.05 of a modal code but not equal to it)."""
+    if _move_words is None or not text.isascii():
+        return None
+    raw = text.encode("ascii")
+    n = _count_lines(raw)
+    out = np.empty((8, n))
+    if _move_words(raw, np.empty(len(raw), np.uint8), *out) != 0:
+        return None
+    return n, [out[0], out[1], out[2]], out[3], [out[4], out[5], out[6], out[7]]
+
+
+def move_arrays(text: str) -> ProgramMoves:
+    """Every move of a G-code text with the modal state a controller carries to it, as whole arrays.
+
+    The reading of :func:`finplan.limits.check_program`: it never refuses (anything it does not know is
+    passed over), it reads only G (motion 0-3, G90/G91, G20/G21, G93/G94), X Y Z and F, line by line
+    as ``splitlines`` cuts the text, comments ``( ... )`` and ``;`` removed, spaces ignored; an axis
+    never set is NaN (an incremental word sets it as from 0); F is the last one given anywhere
+    (mm/min, in the block's units, under G94; under G93 blocks per minute: the feed is the block's
+    XYZ length times F).  The tokeniser (:func:`scan_words`) and the modal carry (forward fills, the
+    running sums of incremental words) are those of :func:`parse_gcode`; there is no loop per line.
+    """
+    words = _line_words_compiled(text)
+    if words is None:
+        words = _line_words(text)
+    n_lines, axes, f_last, groups = words
+    motion, inch, absolute, inverse = (
+        _ffill_float(last, default) if np.any(last == last) else np.full(n_lines, default)
+        for last, default in zip(groups, (-1.0, 21.0, 90.0, 94.0)))
+    inch, absolute, inverse = inch == 20, absolute == 90, inverse == 93
+    feed = _ffill_float(f_last, np.nan)
     has_axis = np.zeros(n_lines, bool)
     for a in axes:
         has_axis |= a == a
