@@ -240,3 +240,45 @@ def test_trapezoid_phases_refusals_reach_numpy() -> None:
         got = _fastgeom.trapezoid_phases(h, np.array([30.0]), np.array([900.0]), 500.0, TOL.speed_change_rel,
                                          np.array(v), *out)
         assert got == bad
+
+
+# --- sampling: segment times and speeds ------------------------------------------------------------
+
+
+def _path_timings():
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.trajectory.build import motion_for, time_toolpath
+
+    out = []
+    for name, sets in (("die-stl-hilbert.yaml", ["path.order=5"]), ("die-zigzag.yaml", []),
+                       ("die-stl-hilbert.yaml", ["path.order=4", "motion.profile=jerk"]),
+                       ("die-stl-hilbert.yaml", ["path.order=4", "motion.corner=stop"])):
+        r = load_recipe(ROOT / "recipes" / name, sets)
+        tp = plan(r).toolpath
+        out.append((tp, time_toolpath(tp, motion_for(r))))
+    return out
+
+
+def test_segment_times_and_speeds_bit_for_bit(monkeypatch) -> None:
+    from finplan.trajectory import timing
+
+    rng = np.random.default_rng(5)
+    for tp, tm in _path_timings():
+        L, T = tm.length_mm, tm.duration_s
+        queries = [tp.s_mm, np.sort(rng.uniform(-1.0, L + 1.0, 5000)), rng.uniform(0.0, L, 3000),
+                   np.r_[tm.s0_mm, tm.s0_mm[::-1], [0.0, L, L * 2, -0.0]]]
+        for s in queries:
+            fast = tm.segment_times(s)
+            with monkeypatch.context() as m:
+                m.setattr(timing, "_fg", None)
+                ref = tm.segment_times(s)
+            assert _same(fast[0], ref[0]) and _same(fast[1], ref[1])
+            t = fast[0]
+            for tq, hint in ((t, fast[1]), (t, None), (np.r_[t[::-1], [-1.0, T + 1.0]], None),
+                             (t + 1e-3, fast[1])):
+                fv = tm.speed_accel(tq, hint=hint)
+                with monkeypatch.context() as m:
+                    m.setattr(timing, "_fg", None)
+                    rv = tm.speed_accel(tq, hint=hint)
+                assert _same(fv[0], rv[0]) and _same(fv[1], rv[1])

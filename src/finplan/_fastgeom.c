@@ -575,9 +575,11 @@ static PyObject *trapezoid_phases(PyObject *Py_UNUSED(self), PyObject *args) {
                 break;
             }
         }
+        double s_next = m > 0 ? libm_pow(vv_[0], 2.0) : 0.0; /* pow(v[i], 2), once per corner */
         for (Py_ssize_t i = 0; i < m && bad < 0; i++) {
             const double v0 = vv_[i], v1 = vv_[i + 1], hi = hh[i];
-            const double s0 = libm_pow(v0, 2.0), s1 = libm_pow(v1, 2.0);
+            const double s0 = s_next, s1 = libm_pow(v1, 2.0);
+            s_next = s1;
             if (hi * amax < fabs(s1 - s0) / 2.0 * keep) {
                 bad = i;
                 break;
@@ -709,6 +711,174 @@ done:
     return result;
 }
 
+/* the count of sorted[0..n) <= x (numpy's searchsorted side="right"; a NaN x counts all), by a gallop
+ * from the count *at of the previous, smaller x, else by bisection */
+static inline Py_ssize_t upper_bound(const double *sorted, Py_ssize_t n, double x, Py_ssize_t *at, double *last) {
+    if (isnan(x))
+        return n;
+    Py_ssize_t lo = 0, hi = n;
+    if (x >= *last && *at <= n) {
+        lo = *at; /* every element before lo is <= last <= x */
+        Py_ssize_t step = 1;
+        hi = lo;
+        while (hi < n && sorted[hi] <= x) {
+            lo = hi + 1;
+            hi += step;
+            step <<= 1;
+        }
+        if (hi > n)
+            hi = n;
+    }
+    while (lo < hi) {
+        const Py_ssize_t mid = lo + (hi - lo) / 2;
+        if (sorted[mid] <= x)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    *at = lo;
+    *last = x;
+    return lo;
+}
+
+/* segment_times_quad(s0, t0, v0, a0, jerk, dur, length, tiny, s, t, seg) -> -1, or a query numpy must answer
+ * PathTiming.segment_times where every segment reached has zero jerk (the quadratic's stable root):
+ * s clipped to [0, length], its segment (the last starting at or before it), the time reached there. */
+static PyObject *segment_times_quad(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer s0b, t0b, v0b, a0b, jb, db, sb, tb, ib;
+    double length, tiny;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*ddy*w*w*", &s0b, &t0b, &v0b, &a0b, &jb, &db, &length, &tiny, &sb, &tb, &ib))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = s0b.len / 8, k = sb.len / 8;
+    if (n < 1 || check_buf("segment_times_quad", "t0", &t0b, n, 8) || check_buf("segment_times_quad", "v0", &v0b, n, 8)
+        || check_buf("segment_times_quad", "a0", &a0b, n, 8) || check_buf("segment_times_quad", "jerk", &jb, n, 8)
+        || check_buf("segment_times_quad", "dur", &db, n, 8) || check_buf("segment_times_quad", "t", &tb, k, 8)
+        || check_buf("segment_times_quad", "seg", &ib, k, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "segment_times_quad: no segments");
+        goto done;
+    }
+    {
+        const double *S0 = (const double *)s0b.buf, *T0 = (const double *)t0b.buf, *V0 = (const double *)v0b.buf;
+        const double *A0 = (const double *)a0b.buf, *J = (const double *)jb.buf, *D = (const double *)db.buf;
+        const double *sq = (const double *)sb.buf;
+        double *to = (double *)tb.buf;
+        int64_t *io = (int64_t *)ib.buf;
+        Py_ssize_t bad = -1;
+        Py_BEGIN_ALLOW_THREADS
+        Py_ssize_t at = 0;
+        double last = -INFINITY;
+        for (Py_ssize_t r = 0; r < k; r++) {
+            const double s = np_min(np_max(sq[r], 0.0), length);
+            Py_ssize_t i = upper_bound(S0, n, s, &at, &last) - 1;
+            if (i < 0)
+                i = 0;
+            if (i > n - 1)
+                i = n - 1;
+            const double target = np_max(s - S0[i], 0.0);
+            double t = T0[i];
+            if (target > 0) {
+                if (J[i] != 0.0) {
+                    bad = r;
+                    break;
+                }
+                const double v0 = V0[i], a0 = A0[i];
+                const double disc = sqrt(np_max(v0 * v0 + 2.0 * a0 * target, 0.0));
+                const double dt = 2.0 * target / np_max(v0 + disc, tiny);
+                t += np_min(dt, D[i]);
+            }
+            to[r] = t;
+            io[r] = i;
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromSsize_t(bad);
+    }
+done:
+    PyBuffer_Release(&s0b);
+    PyBuffer_Release(&t0b);
+    PyBuffer_Release(&v0b);
+    PyBuffer_Release(&a0b);
+    PyBuffer_Release(&jb);
+    PyBuffer_Release(&db);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&tb);
+    PyBuffer_Release(&ib);
+    return result;
+}
+
+/* speed_accel(t0, v0, a0, jerk, dur, duration, t, hint, v, a) -> None
+ * PathTiming.speed_accel: t clipped to [0, duration], its segment (the hint where t0[i] <= t < t0[i + 1] or
+ * i is the last, else the last segment starting at or before t), the time into it clipped to the
+ * segment, v = max((v0 + a0 dt) + (j / 2) dt^2, 0) and a = a0 + j dt; hint: int64 or empty (none). */
+static PyObject *speed_accel(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer t0b, v0b, a0b, jb, db, tb, hb, vb, ab;
+    double duration;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*dy*y*w*w*", &t0b, &v0b, &a0b, &jb, &db, &duration, &tb, &hb, &vb, &ab))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = t0b.len / 8, k = tb.len / 8;
+    if (n < 1 || check_buf("speed_accel", "v0", &v0b, n, 8) || check_buf("speed_accel", "a0", &a0b, n, 8)
+        || check_buf("speed_accel", "jerk", &jb, n, 8) || check_buf("speed_accel", "dur", &db, n, 8)
+        || (hb.len && check_buf("speed_accel", "hint", &hb, k, 8)) || check_buf("speed_accel", "v", &vb, k, 8)
+        || check_buf("speed_accel", "a", &ab, k, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "speed_accel: no segments");
+        goto done;
+    }
+    {
+        const double *T0 = (const double *)t0b.buf, *V0 = (const double *)v0b.buf, *A0 = (const double *)a0b.buf;
+        const double *J = (const double *)jb.buf, *D = (const double *)db.buf, *tq = (const double *)tb.buf;
+        const int64_t *hint = hb.len ? (const int64_t *)hb.buf : NULL;
+        double *vo = (double *)vb.buf, *ao = (double *)ab.buf;
+        int bad_hint = 0;
+        if (hint)
+            for (Py_ssize_t r = 0; r < k; r++)
+                if (hint[r] < 0 || hint[r] >= n) {
+                    bad_hint = 1;
+                    break;
+                }
+        if (bad_hint) {
+            PyErr_SetString(PyExc_ValueError, "speed_accel: a hint lies outside the segments");
+            goto done;
+        }
+        Py_BEGIN_ALLOW_THREADS
+        Py_ssize_t at = 0;
+        double last = -INFINITY;
+        for (Py_ssize_t r = 0; r < k; r++) {
+            const double t = np_min(np_max(tq[r], 0.0), duration);
+            Py_ssize_t i;
+            if (hint && T0[hint[r]] <= t && (hint[r] == n - 1 || t < T0[hint[r] + 1]))
+                i = hint[r];
+            else {
+                i = upper_bound(T0, n, t, &at, &last) - 1;
+                if (i < 0)
+                    i = 0;
+                if (i > n - 1)
+                    i = n - 1;
+            }
+            const double dt = np_min(np_max(t - T0[i], 0.0), D[i]);
+            const double j = J[i];
+            vo[r] = np_max(V0[i] + A0[i] * dt + 0.5 * j * (dt * dt), 0.0);
+            ao[r] = A0[i] + j * dt;
+        }
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&t0b);
+    PyBuffer_Release(&v0b);
+    PyBuffer_Release(&a0b);
+    PyBuffer_Release(&jb);
+    PyBuffer_Release(&db);
+    PyBuffer_Release(&tb);
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&ab);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
@@ -722,6 +892,9 @@ static PyMethodDef methods[] = {
      "trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> -1 or the first refused move"},
     {"assemble_trapezoid", assemble_trapezoid, METH_VARARGS,
      "assemble_trapezoid(ta, tv, td, amax, v0, count_only, t0, s0, vs, as, dd, move_t, move_s) -> kept segments"},
+    {"segment_times_quad", segment_times_quad, METH_VARARGS,
+     "segment_times_quad(s0, t0, v0, a0, jerk, dur, length, tiny, s, t, seg) -> -1 or a query numpy must answer"},
+    {"speed_accel", speed_accel, METH_VARARGS, "speed_accel(t0, v0, a0, jerk, dur, duration, t, hint, v, a) -> None"},
     {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},
     {NULL, NULL, 0, NULL}};
 

@@ -77,6 +77,10 @@ class PathTiming:
     def length_mm(self) -> float:
         return float(self.move_s_mm[-1])
 
+    def _columns(self, *names: str) -> list[FloatArray]:
+        """The named segment columns as contiguous float64 (for the compiled passes)."""
+        return [np.ascontiguousarray(getattr(self, k), dtype=float) for k in names]
+
     def _seg(self, t: FloatArray, hint: Any = None) -> FloatArray:
         """Index of the segment holding each time: the last one starting at or before it.
 
@@ -110,6 +114,17 @@ class PathTiming:
 
     def speed_accel(self, t_s: Any, hint: Any = None) -> tuple[FloatArray, FloatArray]:
         """``evaluate(t_s, hint)``'s speed [mm/s] and acceleration [mm/s^2] only, (k,) each."""
+        if _fg is not None and np.ndim(t_s) == 1 and len(self.t0_s):
+            # the same arithmetic sample by sample, compiled (tests/test_perf_path4.py compares the bits)
+            t = np.ascontiguousarray(t_s, dtype=float)
+            v, a = np.empty(len(t)), np.empty(len(t))
+            hb = b"" if hint is None else np.ascontiguousarray(hint, dtype=np.int64)
+            try:
+                _fg.speed_accel(*self._columns("t0_s", "v0_mm_s", "a0_mm_s2", "j_mm_s3", "dur_s"),
+                                self.duration_s, t, hb, v, a)
+                return v, a
+            except ValueError:  # a hint outside the segments: numpy's indexing decides
+                pass
         i, dt = self._local(t_s, hint)
         v0, a0, j = self.v0_mm_s[i], self.a0_mm_s2[i], self.j_mm_s3[i]
         return np.maximum(v0 + a0 * dt + 0.5 * j * dt ** 2, 0.0), a0 + j * dt
@@ -130,6 +145,13 @@ class PathTiming:
 
     def segment_times(self, s_mm: Any) -> tuple[FloatArray, FloatArray]:
         """:meth:`time_at` and the (k,) int index of the segment each arc length fell in."""
+        if _fg is not None and np.ndim(s_mm) == 1 and len(self.s0_mm):
+            # segments without jerk (the trapezoid's), compiled: the same arithmetic and bits
+            sq = np.ascontiguousarray(s_mm, dtype=float)
+            t, seg = np.empty(len(sq)), np.empty(len(sq), dtype=np.intp)
+            if _fg.segment_times_quad(*self._columns("s0_mm", "t0_s", "v0_mm_s", "a0_mm_s2", "j_mm_s3", "dur_s"),
+                                      self.length_mm, TINY, sq, t, seg) < 0:
+                return t, seg
         s = np.clip(np.asarray(s_mm, float), 0.0, self.length_mm)
         i = np.clip(np.searchsorted(self.s0_mm, s, side="right") - 1, 0, len(self.s0_mm) - 1)
         target = np.maximum(s - self.s0_mm[i], 0.0)
