@@ -354,9 +354,9 @@ def _from_columns(cols: dict[str, np.ndarray], meta: dict[str, Any], source: str
     if np.any(np.diff(t) < 0):
         i = int(np.argmax(np.diff(t) < 0)) + 1
         raise FileInputError(f"{source}: row {i + 1}: t_s must not decrease")
-    p = np.column_stack([cols["x_mm"], cols["y_mm"], cols["z_mm"]]).astype(float)
-    q = np.column_stack([cols["qw"], cols["qx"], cols["qy"], cols["qz"]]).astype(float)
-    n = np.column_stack([cols["nx"], cols["ny"], cols["nz"]]).astype(float)
+    p = np.column_stack([cols["x_mm"], cols["y_mm"], cols["z_mm"]]).astype(float, copy=False)
+    q = np.column_stack([cols["qw"], cols["qx"], cols["qy"], cols["qz"]]).astype(float, copy=False)
+    n = np.column_stack([cols["nx"], cols["ny"], cols["nz"]]).astype(float, copy=False)
     return Trajectory.from_arrays(t, p, q, np.asarray(cols["feed_mm_s"], float), n,
                                   s_mm=cols.get("s_mm"), accel_mm_s2=cols.get("accel_mm_s2"),
                                   segment=None if cols.get("segment") is None else
