@@ -157,6 +157,82 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
     s_cell, s_patch = (int(s.generate_state(1)[0]) for s in ss.spawn(2))
     run = run_cell(trajectory, process, s_cell, duration_s, python=python)
 
+    # the removal map over the path: on a helper thread where a second CPU may be used (its FFTs and numpy's
+    # passes run without the GIL), while this one takes the force statistics and the roughness patch (the
+    # same values either way: each stage reads the run and writes only its own arrays)
+    fp = footprint_of(tool)
+    rm = process.removal
+    stage = _Stage(_removal_stage, run, trajectory, fp, rm, threaded=len(run.t_s) >= STAGE_THREAD_STEPS)
+    try:
+        summary, patch = _force_and_patch(run, trajectory, process, fp, rm, s_patch, roughness)
+    except BaseException:
+        stage.join()
+        raise
+    rmap, depth = stage.result()
+    r_mean = float(np.mean(depth)) if depth.size else math.nan
+    r_cv = float(np.std(depth) / r_mean) if depth.size and r_mean > 0 else math.nan
+    summary["removal_mean_um"] = r_mean
+    summary["removal_cv"] = r_cv
+    trace = make_trace(run, process.trace_hz)
+    summary["wall_s"] = time.perf_counter() - wall0
+    return SimResult(summary, trace, run, rmap, patch, depth)
+
+
+#: control steps of a run from which the removal map is made on a helper thread (when a CPU is free for it)
+STAGE_THREAD_STEPS = 100_000
+
+
+class _Stage:
+    """``fn(*args)`` run on a thread of its own (``threaded`` and a second CPU: :func:`sim.pages.helper_cpus`),
+    else here and now; :meth:`result` gives its value or raises its exception in the caller's thread."""
+
+    def __init__(self, fn: Any, *args: Any, threaded: bool = True) -> None:
+        self._out: Any = None
+        self._exc: BaseException | None = None
+        self._thread = None
+        from .pages import helper_cpus
+
+        if threaded and helper_cpus() >= 2:
+            import threading
+
+            self._thread = threading.Thread(target=self._run, args=(fn, args), name="finplan-removal",
+                                            daemon=True)
+            self._thread.start()
+        else:
+            self._out = fn(*args)  # here, in the order the stages always ran: the map first
+
+    def _run(self, fn: Any, args: tuple) -> None:
+        try:
+            self._out = fn(*args)
+        except BaseException as exc:  # raised in the caller's thread by result()
+            self._exc = exc
+
+    def join(self) -> None:
+        """Wait for the thread (if any) to end."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+
+    def result(self) -> Any:
+        self.join()
+        if self._exc is not None:
+            raise self._exc
+        return self._out
+
+
+def _removal_stage(run: CellRun, trajectory: Any, fp: Any, rm: Any) -> tuple[RemovalMap, np.ndarray]:
+    """The removal map over the path and the removal depth along it (:func:`simulate`'s removal figures)."""
+    samples = removal_samples(run.t_s, run.force_n, run.xy_mm, run.speed_mm_s, run.dir_xy, fp.diameter_mm,
+                              rm.spindle_rpm, step_mm=max(min(rm.map_cell_mm, fp.sigma_mm / 4.0), 0.02))
+    rmap = removal_map(samples, fp, rm.preston_mm2_n, rm.map_cell_mm)
+    depth = removal_along_path(rmap, trajectory.points_mm, trajectory.s_mm, margin_mm=fp.radius_mm)
+    return rmap, depth
+
+
+def _force_and_patch(run: CellRun, trajectory: Any, process: ProcessSpec, fp: Any, rm: Any, s_patch: int,
+                     roughness: bool) -> tuple[dict[str, float], PatchResult | None]:
+    """The summary's force, step and roughness figures (the removal figures NaN until the map is made), and
+    the roughness patch (None without ``roughness``)."""
     t, f, cmd = run.t_s, run.force_n, run.force_cmd_n
     sm = M.step_metrics(t, f, cmd, process.step_s)
     t_contact = sm.t_contact_s
@@ -168,15 +244,6 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
     est_err = run.force_est_n[mask] - f[mask]
     np.abs(est_err, out=est_err)
 
-    # removal over the path and the roughness patch
-    fp = footprint_of(tool)
-    rm = process.removal
-    samples = removal_samples(t, f, run.xy_mm, run.speed_mm_s, run.dir_xy, fp.diameter_mm, rm.spindle_rpm,
-                              step_mm=max(min(rm.map_cell_mm, fp.sigma_mm / 4.0), 0.02))
-    rmap = removal_map(samples, fp, rm.preston_mm2_n, rm.map_cell_mm)
-    depth = removal_along_path(rmap, trajectory.points_mm, trajectory.s_mm, margin_mm=fp.radius_mm)
-    r_mean = float(np.mean(depth)) if depth.size else math.nan
-    r_cv = float(np.std(depth) / r_mean) if depth.size and r_mean > 0 else math.nan
     patch = None
     if roughness:
         center = rm.patch_center_mm or _patch_center(trajectory)
@@ -193,7 +260,7 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
         **stats,
         "overshoot_pct": sm.overshoot_pct, "delay_time_s": sm.delay_time_s, "rise_time_s": sm.rise_time_s,
         "response_time_s": sm.response_time_s,
-        "removal_mean_um": r_mean, "removal_cv": r_cv,
+        "removal_mean_um": nan, "removal_cv": nan,
         "sa_before_um": patch.sa_before_um if patch else nan, "sa_after_um": patch.sa_after_um if patch else nan,
         "ra_um": patch.ra_um if patch else nan,
         "duration_s": float(t[-1] + 1.0 / run.rate_hz),
@@ -209,9 +276,7 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
         "force_limit_n": float(run.info["max_force_n"]),
         "rate_hz": float(run.rate_hz), "steps": float(len(t)),
     }
-    trace = make_trace(run, process.trace_hz)
-    summary["wall_s"] = time.perf_counter() - wall0
-    return SimResult(summary, trace, run, rmap, patch, depth)
+    return summary, patch
 
 
 def make_trace(run: CellRun, trace_hz: float | None) -> dict[str, np.ndarray]:

@@ -89,15 +89,27 @@ def removal_samples(t_s: FloatArray, force_n: FloatArray, xy_mm: FloatArray, spe
     nb = n // m
     if nb == 0:
         nb, m = 1, n
-    sl = slice(0, nb * m)
-    f = force_n[sl].reshape(nb, m).mean(axis=1)
-    v = speed_mm_s[sl].reshape(nb, m).mean(axis=1)
+    f = _block_means(force_n, nb, m)
+    v = _block_means(speed_mm_s, nb, m)
     mid = np.arange(nb) * m + m // 2
     xy = xy_mm[mid, :2]
     d = dir_xy[mid]
     v_spin = math.pi * diameter_mm * spindle_rpm / 60.0
     v_rel = np.maximum(v, v_spin)
     return RemovalSamples(xy, f, v_rel, np.full(nb, m * dt), d, v)
+
+
+def _block_means(a: FloatArray, nb: int, m: int) -> FloatArray:
+    """``a[:nb * m].reshape(nb, m).mean(axis=1)``: by one compiled pass over a long contiguous row
+    (:func:`finplan.sim.reduce.block_means`, the same bits), else by numpy."""
+    from . import reduce as R
+
+    if R.HAVE_NUMBA and isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1 \
+            and a.flags.c_contiguous and a.shape[0] >= 20_000:
+        out = np.empty(nb)
+        R.block_means(a, m, nb, out)
+        return out
+    return a[:nb * m].reshape(nb, m).mean(axis=1)
 
 
 def _splat(xs, ys, fs, vs, dts, kp, code, sigma, radius, x0, y0, cell, out):
@@ -250,8 +262,26 @@ def convolve_same(a: FloatArray, k: FloatArray) -> FloatArray:
     sy, sx = a.shape[0] + k.shape[0] - 1, a.shape[1] + k.shape[1] - 1
     fy, fx = sfft.next_fast_len(sy, True), sfft.next_fast_len(sx, True)
     w = _fft_workers(fy * fx)  # the 1-D transforms shared among threads: the same values
-    full = sfft.irfft2(sfft.rfft2(a, (fy, fx), workers=w) * sfft.rfft2(k, (fy, fx), workers=w), (fy, fx),
-                       workers=w)[:sy, :sx]
+    oy, ox = (k.shape[0] - 1) // 2, (k.shape[1] - 1) // 2
+    # rfft2 / irfft2 axis by axis, the way pocketfft does them (rows, then columns; back: columns, then rows,
+    # the scale 1 / (fy fx) applied once at the end), without the rows that are zeros on the way in (the
+    # padding) or not kept on the way out: the same values as irfft2(rfft2(a) * rfft2(k)) bit for bit
+    # (tests/test_perf_sim4.py), about 20 % less work on a narrow map
+    spec = sfft.fft(sfft.rfft(a, fx, axis=1, workers=w), fy, axis=0, overwrite_x=True, workers=w)
+    spec *= sfft.fft(sfft.rfft(k, fx, axis=1, workers=w), fy, axis=0, overwrite_x=True, workers=w)
+    rows = sfft.ifft(spec, axis=0, norm="forward", overwrite_x=True, workers=w)[oy:oy + a.shape[0]]
+    full = sfft.irfft(rows, fx, axis=1, norm="forward", workers=w)
+    full *= 1.0 / (fy * fx)
+    return np.ascontiguousarray(full[:, ox:ox + a.shape[1]])
+
+
+def convolve_same_2d(a: FloatArray, k: FloatArray) -> FloatArray:
+    """:func:`convolve_same` by ``scipy.fft.rfft2`` / ``irfft2`` on the whole padded grid (the reference)."""
+    from scipy import fft as sfft
+
+    sy, sx = a.shape[0] + k.shape[0] - 1, a.shape[1] + k.shape[1] - 1
+    fy, fx = sfft.next_fast_len(sy, True), sfft.next_fast_len(sx, True)
+    full = sfft.irfft2(sfft.rfft2(a, (fy, fx)) * sfft.rfft2(k, (fy, fx)), (fy, fx))[:sy, :sx]
     oy, ox = (k.shape[0] - 1) // 2, (k.shape[1] - 1) // 2
     return np.ascontiguousarray(full[oy:oy + a.shape[0], ox:ox + a.shape[1]])
 
