@@ -166,3 +166,80 @@ def test_the_compiled_words_of_random_programs_are_the_array_readers():
         _same_words(got, GR._line_words(text))
         assert got[0] == len(text.splitlines())
     assert read >= 250
+
+
+# ---- finplan's own Parquet writer (finplan.program.parquet) against pyarrow's reader ----
+
+import io  # noqa: E402
+
+from finplan.program import parquet as PQ  # noqa: E402
+
+
+def _read(data: bytes):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    return pq.read_table(pa.BufferReader(data)), pq.ParquetFile(pa.BufferReader(data)).metadata
+
+
+def _bits(a):
+    a = np.asarray(a)
+    return a.view(np.int64) if a.dtype.kind == "f" else a
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, PQ.PAGE_ROWS - 1, PQ.PAGE_ROWS, PQ.PAGE_ROWS + 1, 2 * PQ.PAGE_ROWS + 7])
+def test_own_parquet_reads_back_in_pyarrow_bit_for_bit(n):
+    rng = np.random.default_rng(n)
+    special = np.array([-0.0, 0.0, np.inf, -np.inf, 5e-324, 1.7976931348623157e308, np.nan])
+    f = rng.normal(size=n) * 10.0 ** rng.integers(-300, 300, n)
+    f[: min(n, len(special))] = special[: min(n, len(special))]
+    cols = [("t_s", f), ("segment", rng.integers(-2 ** 62, 2 ** 62, n)), ("k", np.arange(n, dtype=np.int32)),
+            ("strided", np.column_stack([f, f])[:, 1])]
+    buf = io.BytesIO()
+    size = PQ.write_table(buf, cols, {b"finplan": b'{"format": "x"}', b"other": b""}, "finplan test")
+    data = buf.getvalue()
+    assert size == len(data) and data[:4] == data[-4:] == b"PAR1"
+    table, meta = _read(data)
+    assert meta.num_rows == n and meta.num_row_groups == 1 and meta.num_columns == 4
+    assert meta.created_by == "finplan test"
+    assert table.schema.metadata == {b"finplan": b'{"format": "x"}', b"other": b""}
+    assert [str(t) for t in table.schema.types] == ["double", "int64", "int64", "double"]
+    for name, a in cols:
+        got = table.column(name).to_numpy()
+        assert got.dtype == (np.float64 if a.dtype.kind == "f" else np.int64)
+        assert np.array_equal(_bits(got), _bits(a.astype(got.dtype))), name
+    cc = meta.row_group(0).column(0)
+    assert cc.compression == "UNCOMPRESSED" and cc.num_values == n
+
+
+def test_own_parquet_refuses_columns_it_cannot_write():
+    with pytest.raises(ValueError, match="at least one column"):
+        PQ.write_table(io.BytesIO(), [], {}, "x")
+    with pytest.raises(ValueError, match="column b"):
+        PQ.write_table(io.BytesIO(), [("a", np.zeros(3)), ("b", np.zeros(2))], {}, "x")
+    with pytest.raises(ValueError, match="column a"):
+        PQ.write_table(io.BytesIO(), [("a", np.zeros((3, 2)))], {}, "x")
+    with pytest.raises(ValueError, match="column a"):
+        PQ.write_table(io.BytesIO(), [("a", np.array(["x", "y"]))], {}, "x")
+
+
+def test_the_trajectory_file_is_pyarrows_table(tmp_path, die):
+    """The file finplan writes holds what pyarrow's own writer would: the same columns, bits and metadata."""
+    import pyarrow.parquet as pq
+
+    from finplan.program.poses import parquet_table
+
+    _, p = die
+    out = tmp_path / "t.parquet"
+    write_parquet(p.trajectory, out)
+    got, ref = pq.read_table(out), parquet_table(p.trajectory)
+    assert got.column_names == ref.column_names
+    assert got.schema.metadata == ref.schema.metadata
+    for name in ref.column_names:
+        assert got.schema.field(name).type == ref.schema.field(name).type
+        assert np.array_equal(_bits(got.column(name).to_numpy()), _bits(ref.column(name).to_numpy())), name
+    batches = list(pq.ParquetFile(out).iter_batches(batch_size=1000, columns=["x_mm", "segment"]))
+    assert sum(b.num_rows for b in batches) == p.trajectory.n
+    back = read_trajectory(out)  # meta: as the JSON file's (tests/test_writers_fast.py)
+    for name in ("t_s", "points_mm", "quats_wxyz", "normals", "segment"):
+        assert np.array_equal(getattr(back, name), getattr(p.trajectory, name)), name

@@ -226,7 +226,7 @@ def _pyarrow():
     except ModuleNotFoundError:
         from ..errors import InputError
 
-        raise InputError("writing or reading .parquet needs pyarrow: pip install 'finplan[parquet]'") from None
+        raise InputError("reading .parquet needs pyarrow: pip install 'finplan[parquet]'") from None
     return pa, pq
 
 
@@ -236,39 +236,57 @@ def _arrow_column(pa, values, dtype, arrow_type):
     return pa.Array.from_buffers(arrow_type, len(a), [None, pa.py_buffer(a)])
 
 
+def _parquet_columns(tr: "Trajectory") -> list[tuple[str, np.ndarray]]:
+    """:data:`COLUMNS` and :data:`EXTRA` of the trajectory as (name, 1-D array) pairs, float64 and int64."""
+    p, q, nrm = tr.points_mm, tr.quats_wxyz, tr.normals
+    arrays = [tr.t_s, p[:, 0], p[:, 1], p[:, 2], q[:, 0], q[:, 1], q[:, 2], q[:, 3], tr.feed_mm_s,
+              nrm[:, 0], nrm[:, 1], nrm[:, 2], tr.s_mm, tr.accel_mm_s2]
+    cols = [np.asarray(a, np.float64) for a in arrays] + [np.asarray(tr.segment, np.int64)]
+    return list(zip(COLUMNS + EXTRA, cols))
+
+
+def _parquet_doc(tr: "Trajectory") -> bytes:
+    """The schema metadata's value under :data:`PARQUET_META_KEY`: the trajectory's ``meta`` as the JSON file has it."""
+    doc = {"format": "finplan-trajectory", "version": 1, "meta": json_safe(tr.meta)}
+    return json_text(doc).encode("utf-8")
+
+
 def parquet_table(tr: "Trajectory"):
     """The trajectory as a ``pyarrow.Table``: :data:`COLUMNS` and :data:`EXTRA`, full float64 precision.
 
     ``segment`` is int64; the schema metadata (:data:`PARQUET_META_KEY`) carries the
     trajectory's ``meta`` (the tool in ``meta["tool"]``) as JSON, as the JSON file does.
+    (What pyarrow would write; :func:`write_parquet` writes the same columns itself.)
     """
     pa, _ = _pyarrow()
-    p, q, nrm = tr.points_mm, tr.quats_wxyz, tr.normals
-    arrays = [tr.t_s, p[:, 0], p[:, 1], p[:, 2], q[:, 0], q[:, 1], q[:, 2], q[:, 3], tr.feed_mm_s,
-              nrm[:, 0], nrm[:, 1], nrm[:, 2], tr.s_mm, tr.accel_mm_s2]
     # arrays over the numpy buffers themselves (no nulls): pa.array() would import pandas, 0.25 s of the command
-    cols = [_arrow_column(pa, a, np.float64, pa.float64()) for a in arrays]
-    cols.append(_arrow_column(pa, tr.segment, np.int64, pa.int64()))
-    doc = {"format": "finplan-trajectory", "version": 1, "meta": json_safe(tr.meta)}
-    return pa.Table.from_arrays(cols, names=list(COLUMNS + EXTRA),
-                                metadata={PARQUET_META_KEY: json_text(doc).encode("utf-8")})
+    cols = [_arrow_column(pa, a, a.dtype, pa.float64() if a.dtype.kind == "f" else pa.int64())
+            for _, a in _parquet_columns(tr)]
+    return pa.Table.from_arrays(cols, names=list(COLUMNS + EXTRA), metadata={PARQUET_META_KEY: _parquet_doc(tr)})
 
 
 def write_parquet(tr: "Trajectory", path: "str | os.PathLike[str]", gate: "Callable[[], Any] | None" = None) -> Path:
-    """Write the trajectory as Parquet (snappy, no dictionary), atomically; lossless: float64 as planned.
+    """Write the trajectory as Parquet, atomically; lossless: float64 as planned.
 
-    Needs pyarrow (the ``parquet`` extra); columns as :func:`parquet_table`.
+    Columns :data:`COLUMNS` and :data:`EXTRA` (``segment`` int64, the others float64, no nulls); the
+    key-value metadata :data:`PARQUET_META_KEY` carries the trajectory's ``meta`` as JSON, as the JSON
+    file does.  Written by finplan's own writer (:mod:`finplan.program.parquet`: PLAIN pages, no
+    compression, about 4x faster than pyarrow's writer and without its import); reading it back
+    (:func:`read_parquet`) needs pyarrow, the ``parquet`` extra.
 
     gate : the check the file must pass (the machine-limits gate), or None.  It runs beside the
-        write, on this thread, while pyarrow writes the temporary file on another; the file takes
+        write, on this thread, while the temporary file is written on another; the file takes
         ``path``'s name only after both ended well.  If the gate raises, its error is raised once
         the write has stopped, the temporary file is removed and ``path`` is left as it was.
     """
-    _, pq = _pyarrow()
-    table = parquet_table(tr)
+    from .. import __version__
+    from .parquet import write_table
+
+    cols = _parquet_columns(tr)
+    meta = {PARQUET_META_KEY: _parquet_doc(tr)}
     with atomic_write(path, "wb") as fh:  # the disk write started as it goes (the final fsync has little left)
         def write() -> None:
-            pq.write_table(table, WritebackFile(fh), compression="snappy", use_dictionary=False)
+            write_table(WritebackFile(fh), cols, meta, f"finplan {__version__}")
 
         if gate is None:
             write()
