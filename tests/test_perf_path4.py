@@ -282,3 +282,17 @@ def test_segment_times_and_speeds_bit_for_bit(monkeypatch) -> None:
                     m.setattr(timing, "_fg", None)
                     rv = tm.speed_accel(tq, hint=hint)
                 assert _same(fv[0], rv[0]) and _same(fv[1], rv[1])
+
+
+def test_minimal_frames_given_or_own_directions(monkeypatch) -> None:
+    """The compiled pass with the travel directions given (numpy's columns) or computed: the same bits; a
+    sample whose chords vanish (three equal points) goes to numpy."""
+    p, nrm, b = _wavy_path(800, 9)
+    c = b[1:-1].astype(np.int64)
+    a = spin._minimal_compiled(p, nrm, c, spin._travel_columns(p, b), 0.1, 0.05)
+    o = spin._minimal_compiled(p, nrm, c, None, 0.1, 0.05)
+    assert _same(a[0], o[0]) and _same(a[1], o[1])
+    p[301] = p[300]
+    p[302] = p[300]
+    assert spin._minimal_compiled(p, nrm, c, None, 0.0, 0.0) is None
+    _assert_frames_equal(*_frames_both(monkeypatch, p, nrm, b, "minimal"))

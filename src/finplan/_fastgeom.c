@@ -36,6 +36,10 @@ static int check_buf(const char *fn, const char *name, Py_buffer *b, Py_ssize_t 
     return 0;
 }
 
+/* numpy's minimum and maximum of two floats: a NaN wins */
+static inline double np_min(double a, double b) { return (a <= b || isnan(a)) ? a : (isnan(b) ? b : b); }
+static inline double np_max(double a, double b) { return (a >= b || isnan(a)) ? a : (isnan(b) ? b : b); }
+
 /* --- tool frames ---------------------------------------------------------------------------------- */
 
 /* status codes (>= 0: an augmented index where the numpy reference must take over) */
@@ -50,7 +54,43 @@ typedef struct {
     int rotate;         /* lead/tilt: rot[k][j] (row-major) applied as _frame_columns does */
     double rot[9];
     double angle_tol, length_tol, reverse_lim;
+    int own_dirs;       /* no direction columns given: the travel directions computed here */
 } FrameIn;
+
+/* orientation._travel_columns at sample i (1 < n): the central chord sum p[i+1] - p[i-1] as two chords,
+ * the outgoing chord at an inner break (is_break) and the one-sided chords at the ends, over its length;
+ * 1 where that length is within length_tol (the reference then carries a direction: numpy's case) */
+static inline int travel_dir(const FrameIn *in, Py_ssize_t i, int is_break, double *d) {
+    const double *p = in->pts;
+    const Py_ssize_t n = in->n;
+    for (int k = 0; k < 3; k++) {
+        if (i == 0)
+            d[k] = p[3 + k] - p[k];
+        else if (i == n - 1)
+            d[k] = p[3 * (n - 1) + k] - p[3 * (n - 2) + k];
+        else if (is_break)
+            d[k] = p[3 * (i + 1) + k] - p[3 * i + k];
+        else
+            d[k] = (p[3 * (i + 1) + k] - p[3 * i + k]) + (p[3 * i + k] - p[3 * (i - 1) + k]);
+    }
+    const double ln = sqrt((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);
+    if (!(ln > in->length_tol))
+        return 1;
+    d[0] = d[0] / ln;
+    d[1] = d[1] / ln;
+    d[2] = d[2] / ln;
+    return 0;
+}
+
+/* the travel direction of sample i: the given columns', or travel_dir's */
+static inline int dir_of(const FrameIn *in, Py_ssize_t i, int is_break, double *d) {
+    if (in->own_dirs)
+        return travel_dir(in, i, is_break, d);
+    d[0] = in->d0[i];
+    d[1] = in->d1[i];
+    d[2] = in->d2[i];
+    return 0;
+}
 
 /* _frame_columns for one normal and direction: f = (x0 x1 x2 y0 y1 y2 z0 z1 z2); 0, or 1 where x is
  * undefined (lx < angle_tol: the reference's alternative tangent is numpy's) */
@@ -93,8 +133,8 @@ static inline int frame_of(const FrameIn *in, const double *nv, double dx, doubl
     return 0;
 }
 
-/* the arriving direction at inner corner c (spin._incoming_directions) */
-static inline void incoming(const FrameIn *in, Py_ssize_t c, double *dx, double *dy, double *dz) {
+/* the arriving direction at inner corner c (spin._incoming_directions): 1 where numpy must decide */
+static inline int incoming(const FrameIn *in, Py_ssize_t c, int prev_is_break, double *dx, double *dy, double *dz) {
     const double *p = in->pts + 3 * c, *q = in->pts + 3 * (c - 1);
     const double cx = p[0] - q[0], cy = p[1] - q[1], cz = p[2] - q[2];
     const double ln = sqrt((cx * cx + cy * cy) + cz * cz);
@@ -102,11 +142,15 @@ static inline void incoming(const FrameIn *in, Py_ssize_t c, double *dx, double 
         *dx = cx / ln;
         *dy = cy / ln;
         *dz = cz / ln;
-    } else {
-        *dx = in->d0[c - 1];
-        *dy = in->d1[c - 1];
-        *dz = in->d2[c - 1];
+        return 0;
     }
+    double d[3];
+    if (dir_of(in, c - 1, prev_is_break, d))
+        return 1;
+    *dx = d[0];
+    *dy = d[1];
+    *dz = d[2];
+    return 0;
 }
 
 /* _dot_cols: from 0.0, components 0, 1, 2 */
@@ -143,9 +187,15 @@ static int parse_frame_in(const char *fn, FrameIn *in, Py_buffer *nrm, Py_buffer
                           Py_buffer *pts, Py_buffer *corners, Py_buffer *rot) {
     in->n = nrm->len / (3 * (Py_ssize_t)sizeof(double));
     in->k = corners->len / (Py_ssize_t)sizeof(int64_t);
-    if (check_buf(fn, "d0", d0, in->n, 8) || check_buf(fn, "d1", d1, in->n, 8) || check_buf(fn, "d2", d2, in->n, 8)
+    in->own_dirs = d0->len == 0;
+    if ((!in->own_dirs && (check_buf(fn, "d0", d0, in->n, 8) || check_buf(fn, "d1", d1, in->n, 8)
+                           || check_buf(fn, "d2", d2, in->n, 8)))
         || check_buf(fn, "points", pts, 3 * in->n, 8))
         return -1;
+    if (in->own_dirs && in->n < 2) {
+        PyErr_Format(PyExc_ValueError, "%s: needs two points to compute directions", fn);
+        return -1;
+    }
     if (rot->len != 0 && rot->len != 9 * (Py_ssize_t)sizeof(double)) {
         PyErr_Format(PyExc_ValueError, "%s: rot must be empty or 9 float64", fn);
         return -1;
@@ -207,25 +257,28 @@ static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
         const double *pf = NULL; /* the frame before the current one */
         Py_ssize_t j = j0;
         Py_ssize_t a = i0 + j0;
+        double dv[3];
         if (i0 > 0 && i0 < i1) { /* augmented index a - 1 is sample i0 - 1's own frame */
-            if (frame_of(&in, in.nrm + 3 * (i0 - 1), in.d0[i0 - 1], in.d1[i0 - 1], in.d2[i0 - 1], prev))
+            const int brk = j0 > 0 && in.corners[j0 - 1] == i0 - 1;
+            if (dir_of(&in, i0 - 1, brk, dv) || frame_of(&in, in.nrm + 3 * (i0 - 1), dv[0], dv[1], dv[2], prev))
                 status = a - 1;
             pf = prev;
         }
+        int prev_brk = j0 > 0 && in.corners[j0 - 1] == i0 - 1; /* sample i - 1 is an inner break */
         for (Py_ssize_t i = i0; i < i1 && status == OK; i++) {
+            const int brk = j < in.k && in.corners[j] == i;
             for (int pass = 0; pass < 2 && status == OK; pass++) {
                 double *f = fr + 9 * a;
                 if (pass == 0) {
-                    if (!(j < in.k && in.corners[j] == i))
+                    if (!brk)
                         continue;
                     double dx, dy, dz;
-                    incoming(&in, i, &dx, &dy, &dz);
                     j++;
-                    if (frame_of(&in, in.nrm + 3 * i, dx, dy, dz, f)) {
+                    if (incoming(&in, i, prev_brk, &dx, &dy, &dz) || frame_of(&in, in.nrm + 3 * i, dx, dy, dz, f)) {
                         status = a;
                         break;
                     }
-                } else if (frame_of(&in, in.nrm + 3 * i, in.d0[i], in.d1[i], in.d2[i], f)) {
+                } else if (dir_of(&in, i, brk, dv) || frame_of(&in, in.nrm + 3 * i, dv[0], dv[1], dv[2], f)) {
                     status = a;
                     break;
                 }
@@ -236,6 +289,7 @@ static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
                 pf = f;
                 a++;
             }
+            prev_brk = brk;
         }
         Py_END_ALLOW_THREADS
         (void)N;
@@ -359,6 +413,52 @@ done:
     PyBuffer_Release(&corners);
     PyBuffer_Release(&q);
     PyBuffer_Release(&qin);
+    return result;
+}
+
+/* numpy's einsum("ij,ij->i") of two contiguous (k, 4) float64 rows: (p0 + p2) + (p1 + p3) */
+static inline double dot4_einsum(const double *a, const double *b) {
+    return (a[0] * b[0] + a[2] * b[2]) + (a[1] * b[1] + a[3] * b[3]);
+}
+
+/* corner_tail(q, q_in, corners, d) -> None
+ * spin._corner_tail's arithmetic: each arrival q_in[j] times the sign (-1 where negative) of its dot with
+ * q[c - 1], in place, then d[j] = clip(|q_in[j] . q[c]|, 0, 1) (the turn is 2 arccos(d), numpy's). */
+static PyObject *corner_tail(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer qb, qib, cb, db;
+    if (!PyArg_ParseTuple(args, "y*w*y*w*", &qb, &qib, &cb, &db))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = qb.len / 32, k = cb.len / 8;
+    const int64_t *cr = (const int64_t *)cb.buf;
+    if (check_buf("corner_tail", "q_in", &qib, 4 * k, 8) || check_buf("corner_tail", "d", &db, k, 8))
+        goto done;
+    for (Py_ssize_t j = 0; j < k; j++)
+        if (cr[j] < 1 || cr[j] >= n) {
+            PyErr_SetString(PyExc_ValueError, "corner_tail: corners must lie in 1..n-1");
+            goto done;
+        }
+    {
+        const double *q = (const double *)qb.buf;
+        double *qi = (double *)qib.buf, *d = (double *)db.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t j = 0; j < k; j++) {
+            double *r = qi + 4 * j;
+            const double s = dot4_einsum(r, q + 4 * (cr[j] - 1));
+            const double f = s < 0 ? -1.0 : 1.0; /* numpy.sign(s) < 0 exactly where s < 0 */
+            for (int t = 0; t < 4; t++)
+                r[t] = r[t] * f;
+            d[j] = np_min(np_max(fabs(dot4_einsum(r, q + 4 * cr[j])), 0.0), 1.0);
+        }
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&qb);
+    PyBuffer_Release(&qib);
+    PyBuffer_Release(&cb);
+    PyBuffer_Release(&db);
     return result;
 }
 
@@ -490,9 +590,6 @@ done:
  * bit on about 0.1 % of values (timing._sq calls pow through numpy.float_power, as the scalar code did) */
 static double (*volatile libm_pow)(double, double) = pow;
 
-/* numpy's minimum and maximum of two floats: a NaN wins */
-static inline double np_min(double a, double b) { return (a <= b || isnan(a)) ? a : (isnan(b) ? b : b); }
-static inline double np_max(double a, double b) { return (a >= b || isnan(a)) ? a : (isnan(b) ? b : b); }
 
 /* a buffer of float64 that is one value (broadcast) or one per row */
 typedef struct {
@@ -885,6 +982,7 @@ static PyMethodDef methods[] = {
      "                 frames, num, den) -> -1, or the augmented index where numpy must decide"},
     {"frames_quats", frames_quats, METH_VARARGS,
      "frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> the chunk's flip parity (0 or 1)"},
+    {"corner_tail", corner_tail, METH_VARARGS, "corner_tail(q, q_in, corners, d) -> None"},
     {"mesh_hits", mesh_hits, METH_VARARGS,
      "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},
     {"sweep_trapezoid", sweep_trapezoid, METH_VARARGS, "sweep_trapezoid(bound, h, amax, vmax, reach_rel, out) -> None"},

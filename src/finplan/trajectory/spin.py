@@ -201,11 +201,11 @@ def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: s
     b = np.asarray(breaks, dtype=np.intp)
     corners = b[1:-1] if len(b) > 2 else np.zeros(0, dtype=np.intp)
     th, ph = contact_angle_rad, tilt_angle_rad
-    dcols = _travel_columns(p, b)
-    fast = _minimal_compiled(p, nrm, corners, dcols, th, ph) if spin == "minimal" else None
+    fast = _minimal_compiled(p, nrm, corners, None, th, ph) if spin == "minimal" else None
     if fast is not None:
         q, q_in = fast
-        return _corner_tail(q, q_in, corners)
+        return _corner_tail(q, q_in, corners, compiled=True)
+    dcols = _travel_columns(p, b)
     d_out = np.column_stack(dcols) if n else np.zeros((0, 3))
     d_in = _incoming_directions(p, d_out, corners) if len(corners) else np.zeros((0, 3))
     if spin == "travel":
@@ -254,9 +254,14 @@ def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: s
     return _corner_tail(q, q_in, corners)
 
 
-def _corner_tail(q: FloatArray, q_in: FloatArray, corners: Any) -> SpinFrames:
+def _corner_tail(q: FloatArray, q_in: FloatArray, corners: Any, compiled: bool = False) -> SpinFrames:
     """:class:`SpinFrames` of the samples' frames q (n, 4) and the corners' arrivals q_in (k, 4): each arrival
-    put in the hemisphere of the sample before it, and the corners' in-place turns."""
+    put in the hemisphere of the sample before it, and the corners' in-place turns.  ``compiled``: q and
+    q_in are the compiled pass's own contiguous arrays, q_in may be turned in place (the same bits)."""
+    if compiled and _fg is not None and len(corners):
+        d = np.empty(len(corners))
+        _fg.corner_tail(q, q_in, np.ascontiguousarray(corners, dtype=np.int64), d)
+        return SpinFrames(q, corners, q_in, 2.0 * np.arccos(d))  # rotation_angles' arccos, numpy's
     if len(corners):
         # the incoming frame in the hemisphere of the sample before it (q itself is continuous)
         s = np.sign(np.einsum("ij,ij->i", q_in, q[corners - 1]))
@@ -309,11 +314,13 @@ def _on_threads(fn: Any, parts: list[Any]) -> list[Any]:
     return out
 
 
-def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple[FloatArray, ...], th: float,
+def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple[FloatArray, ...] | None, th: float,
                       ph: float) -> tuple[FloatArray, FloatArray] | None:
     """``spin: minimal``'s (q, q_in) by the compiled passes of :mod:`finplan._fastgeom`, the same bits as the
-    numpy code of :func:`spin_frames`; None where it is not built, or where numpy must decide (an undefined
-    travel frame, a reversing tool axis: the numpy code then handles it or names the point)."""
+    numpy code of :func:`spin_frames`; None where it is not built, or where numpy must decide (a repeated
+    point, an undefined travel frame, a reversing tool axis: the numpy code then handles it or names the
+    point).  ``dcols``: the travel directions' columns (:func:`_travel_columns`), or None to compute them
+    in the compiled pass."""
     if _fg is None or len(p) < 2:
         return None
     n, k = len(p), len(corners)
@@ -321,7 +328,7 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
     c64 = np.ascontiguousarray(corners, dtype=np.int64)
     nrm = np.ascontiguousarray(nrm, dtype=float)
     p = np.ascontiguousarray(p, dtype=float)
-    d0, d1, d2 = (np.ascontiguousarray(c, dtype=float) for c in dcols)
+    d0, d1, d2 = (b"", b"", b"") if dcols is None else (np.ascontiguousarray(c, dtype=float) for c in dcols)
     if th or ph:  # as _frame_columns builds it
         ct, st = np.cos(th), np.sin(th)
         cp, sp = np.cos(ph), np.sin(ph)
