@@ -243,3 +243,53 @@ def test_the_trajectory_file_is_pyarrows_table(tmp_path, die):
     back = read_trajectory(out)  # meta: as the JSON file's (tests/test_writers_fast.py)
     for name in ("t_s", "points_mm", "quats_wxyz", "normals", "segment"):
         assert np.array_equal(getattr(back, name), getattr(p.trajectory, name)), name
+
+
+# ---- the trajectory CSV read in two halves at once ----
+
+from finplan.program import poses as PO  # noqa: E402
+
+
+def _big_csv(rows: int, texts=("gaussian", "gaussian")) -> str:
+    rng = np.random.default_rng(rows)
+    a = np.round(rng.normal(size=(rows, 3)) * 100, 6)
+    lines = ["t_s,x_mm,tool_footprint"]
+    half = rows // 2
+    for i, (t, x, _) in enumerate(a):
+        lines.append(f"{t:.6f},{x:.6f},{texts[0] if i < half else texts[1]}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture()
+def halves(monkeypatch):
+    """Two CPUs, and small files split too."""
+    import finplan.sim.pages as pages
+
+    monkeypatch.setattr(PO, "CSV_SPLIT_BYTES", 1 << 12)
+    monkeypatch.setattr(pages, "helper_cpus", lambda: 2)
+
+
+def test_a_csv_read_in_halves_is_pandas_bit_for_bit(halves):
+    import pandas as pd
+
+    for rows, end in ((5000, "\n"), (5001, ""), (2, "\n")):
+        text = _big_csv(rows)
+        text = text if end else text[:-1]
+        got = PO._csv_columns_compiled(text)
+        if got is None:
+            pytest.skip("finplan._fastfmt not built")
+        cols, texts = got
+        ref = pd.read_csv(io.StringIO(text))
+        for k in ("t_s", "x_mm"):
+            assert np.array_equal(cols[k].view(np.int64), ref[k].to_numpy(float).view(np.int64)), (rows, k)
+        assert list(texts["tool_footprint"]) == list(ref["tool_footprint"])
+
+
+def test_a_text_that_changes_in_the_second_half_goes_to_pandas(halves, monkeypatch):
+    import finplan.sim.pages as pages
+
+    if PO._csv_columns_compiled(_big_csv(4000)) is None:
+        pytest.skip("finplan._fastfmt not built")
+    assert PO._csv_columns_compiled(_big_csv(4000, ("gaussian", "flat"))) is None
+    monkeypatch.setattr(pages, "helper_cpus", lambda: 1)  # one part: the reader itself sees the change
+    assert PO._csv_columns_compiled(_big_csv(4000, ("gaussian", "flat"))) is None

@@ -791,6 +791,34 @@ static PyObject *move_words(PyObject *Py_UNUSED(self), PyObject *args) {
     return result;
 }
 
+/* count_rows(text, start, stop) -> the rows of an ASCII str's [start, stop): its '\n's, and one more for a last
+ * row without one (parse_csv_numbers' rows). */
+static PyObject *count_rows(PyObject *Py_UNUSED(self), PyObject *args) {
+    PyObject *text;
+    Py_ssize_t start, stop;
+    if (!PyArg_ParseTuple(args, "Unn", &text, &start, &stop))
+        return NULL;
+    if (!PyUnicode_IS_ASCII(text) || start < 0 || start > stop || stop > PyUnicode_GET_LENGTH(text)) {
+        PyErr_SetString(PyExc_ValueError, "count_rows: an ASCII text and 0 <= start <= stop <= its length");
+        return NULL;
+    }
+    const char *b = (const char *)PyUnicode_DATA(text);
+    Py_ssize_t n = 0;
+    Py_BEGIN_ALLOW_THREADS
+    const char *p = b + start, *end = b + stop;
+    while (p < end) {
+        const char *q = memchr(p, '\n', (size_t)(end - p));
+        if (!q) {
+            n++;
+            break;
+        }
+        n++;
+        p = q + 1;
+    }
+    Py_END_ALLOW_THREADS
+    return PyLong_FromSsize_t(n);
+}
+
 /* ---- trajectory CSV in: rows of plain decimal numbers (finplan.program.poses.read_csv's fast path) ---- */
 
 /* parse_csv_numbers(text, start, ncols, numeric, out) -> rows read, or -1 where the text needs pandas.
@@ -804,8 +832,8 @@ static PyObject *move_words(PyObject *Py_UNUSED(self), PyObject *args) {
 static PyObject *parse_csv_numbers(PyObject *Py_UNUSED(self), PyObject *args) {
     PyObject *text;
     Py_buffer numeric, out;
-    Py_ssize_t ncols, start;
-    if (!PyArg_ParseTuple(args, "Unny*w*", &text, &start, &ncols, &numeric, &out))
+    Py_ssize_t ncols, start, stop = -1, row0 = 0;
+    if (!PyArg_ParseTuple(args, "Unny*w*|nn", &text, &start, &ncols, &numeric, &out, &stop, &row0))
         return NULL;
     PyObject *result = NULL;
     Py_ssize_t text_len = 0;
@@ -816,17 +844,20 @@ static PyObject *parse_csv_numbers(PyObject *Py_UNUSED(self), PyObject *args) {
     }
     chars = (const char *)PyUnicode_DATA(text); /* an ASCII str's own bytes: no copy */
     text_len = PyUnicode_GET_LENGTH(text);
-    if (ncols < 1 || numeric.len != ncols || out.len % (8 * ncols) || start < 0 || start > text_len) {
+    if (stop < 0)
+        stop = text_len;
+    if (ncols < 1 || numeric.len != ncols || out.len % (8 * ncols) || start < 0 || start > stop || stop > text_len ||
+        row0 < 0 || row0 > out.len / (8 * ncols)) {
         PyErr_SetString(PyExc_ValueError, "parse_csv_numbers: numeric must have ncols bytes, out whole rows, "
-                                          "start within the text");
+                                          "start <= stop within the text, row0 within out");
         goto done;
     }
     {
         const unsigned char *b = (const unsigned char *)chars + start;
         const unsigned char *isnum = (const unsigned char *)numeric.buf;
-        const Py_ssize_t len = text_len - start, max_rows = out.len / (8 * ncols);
+        const Py_ssize_t len = stop - start, max_rows = out.len / (8 * ncols);
         double *v = (double *)out.buf;
-        Py_ssize_t pos = 0, row = 0;
+        Py_ssize_t pos = 0, row = row0;
         int bad = 0;
         Py_ssize_t *text_at = PyMem_Malloc(sizeof(Py_ssize_t) * 2 * (size_t)ncols);
         if (!text_at) {
@@ -923,7 +954,7 @@ static PyObject *parse_csv_numbers(PyObject *Py_UNUSED(self), PyObject *args) {
         }
         Py_END_ALLOW_THREADS
         PyMem_Free(text_at);
-        result = PyLong_FromSsize_t(bad ? -1 : row);
+        result = PyLong_FromSsize_t(bad ? -1 : row - row0);
     }
 done:
     PyBuffer_Release(&numeric);
@@ -946,10 +977,11 @@ static PyMethodDef methods[] = {
      "'%.<d>f' (NaN as nan, no '-' on a value that rounds to zero), then tails[tail_index[r]] and a newline;\n"
      "lead_index and tail_index are uint8 arrays, leads, tails and words tuples of bytes."},
     {"parse_csv_numbers", parse_csv_numbers, METH_VARARGS,
-     "parse_csv_numbers(text, start, ncols, numeric, out) -> rows read, or -1 where the text needs another reader\n\n"
-     "Rows of ncols comma-separated fields of the ASCII str text from start: plain decimal numbers of at most 15\n"
+     "parse_csv_numbers(text, start, ncols, numeric, out, stop=len(text), row0=0) -> rows read, or -1 where the text\n"
+     "needs another reader\n\n"
+     "Rows of ncols comma-separated fields of the ASCII str text's [start, stop): plain decimal numbers of at most 15\n"
      "digits (m / 10**k, the float Python reads) or empty (NaN) in the columns numeric marks, one constant text\n"
-     "in the others (NaN written), into the float64 buffer out (ncols x rows, column after column)."},
+     "in the others (NaN written), into the float64 buffer out (ncols x rows, column after column) from row row0."},
     {"count_lines", count_lines, METH_VARARGS,
      "count_lines(text) -> the number of lines str.splitlines() cuts the ASCII bytes text into"},
     {"move_words", move_words, METH_VARARGS,
@@ -957,6 +989,8 @@ static PyMethodDef methods[] = {
      "Per line of the ASCII bytes text (as str.splitlines() cuts it; comments and ';' removed, upper case, no\n"
      "spaces): the last X, Y, Z and F word and the last G code of the groups 0-3, 20/21, 90/91 and 93/94 into the\n"
      "float64 outputs of count_lines(text) rows (NaN where none); line_buf: a writable scratch of len(text) bytes."},
+    {"count_rows", count_rows, METH_VARARGS,
+     "count_rows(text, start, stop) -> the rows of the ASCII str text's [start, stop) (a last row without '\\n' counts)"},
     {"scan_numbers", scan_numbers, METH_VARARGS,
      "scan_numbers(text, pos, value, stop, ok, slow) -> None\n\n"
      "For each letter at byte pos[i] (int64) of the ASCII text: the value of the number after it\n"

@@ -430,7 +430,7 @@ def _csv_columns_compiled(text: str) -> "tuple[dict[str, np.ndarray], dict[str, 
     pandas reads (m / 10**k, correctly rounded, as its high-precision parser rounds these).
     """
     try:
-        from .._fastfmt import parse_csv_numbers
+        from .._fastfmt import count_rows, parse_csv_numbers
     except ImportError:  # pragma: no cover - installed without a C compiler
         return None
     if not text.isascii():
@@ -444,22 +444,69 @@ def _csv_columns_compiled(text: str) -> "tuple[dict[str, np.ndarray], dict[str, 
     names = [h.strip() for h in header.split(",")]
     if len(names) < 2 or len(set(names)) != len(names) or not all(names):
         return None
-    rows = text.count("\n", nl + 1) + (1 if len(text) > nl + 1 and not text.endswith("\n") else 0)
+    # the rows in two halves, cut at a line end, read at once on two threads where the process may use two CPUs
+    parts = [nl + 1, len(text)]
+    if len(text) - nl - 1 >= CSV_SPLIT_BYTES:
+        from ..sim.pages import helper_cpus
+
+        if helper_cpus() >= 2:
+            mid = text.find("\n", nl + 1 + (len(text) - nl - 1) // 2)
+            parts = [nl + 1, len(text) if mid < 0 else mid + 1, len(text)]
+    spans = list(zip(parts[:-1], parts[1:]))
+    counts = _on_threads([lambda a=a, b=b: count_rows(text, a, b) for a, b in spans])
+    rows = sum(counts)
     if rows * len(names) > len(text):  # each field takes a byte at least: not a well-formed table
         return None
     numeric = bytes(0 if n in _TEXT_COLUMNS else 1 for n in names)
     out = np.empty((len(names), rows))  # column after column: each column a contiguous row of out
-    if parse_csv_numbers(text, nl + 1, len(names), numeric, out) != rows:
+    row0 = np.cumsum([0] + counts[:-1]).tolist()
+    got = _on_threads([lambda a=a, b=b, r=r: parse_csv_numbers(text, a, len(names), numeric, out, b, r)
+                       for (a, b), r in zip(spans, row0)])
+    if got != counts:
         return None
+    # a text column holds one text in each part (checked by the reader): the parts' first rows must agree
+    firsts = [text[a:(text.find("\n", a, b) + 1 or b + 1) - 1].split(",") for (a, b), c in zip(spans, counts) if c]
     cols, text_cols = {}, {}
-    row_end = text.find("\n", nl + 1)
-    first_row = text[nl + 1:row_end if row_end >= 0 else len(text)].split(",")
     for i, name in enumerate(names):
         if numeric[i]:
             cols[name] = out[i]
-        else:  # one text down the file (checked by the reader): its first row's
-            text_cols[name] = np.full(rows, first_row[i], dtype=object)
+        else:  # one text down the file: its first row's
+            if any(f[i] != firsts[0][i] for f in firsts):
+                return None
+            text_cols[name] = np.full(rows, firsts[0][i], dtype=object)
     return cols, text_cols
+
+
+#: a trajectory CSV of this many bytes or more is read in two halves at once (:func:`_csv_columns_compiled`)
+CSV_SPLIT_BYTES = 1 << 22
+
+
+def _on_threads(fns: list) -> list:
+    """The results of ``fns`` (GIL-free compiled calls), the first on this thread and the others on their own."""
+    if len(fns) == 1:
+        return [fns[0]()]
+    import threading
+
+    res: list = [None] * len(fns)
+    failed: list[BaseException] = []
+
+    def run(k: int) -> None:
+        try:
+            res[k] = fns[k]()
+        except BaseException as exc:  # noqa: BLE001 - raised on the caller's thread
+            failed.append(exc)
+
+    ts = [threading.Thread(target=run, args=(k,), daemon=True) for k in range(1, len(fns))]
+    for t in ts:
+        t.start()
+    try:
+        run(0)
+    finally:
+        for t in ts:
+            t.join()
+    if failed:
+        raise failed[0]
+    return res
 
 
 def _tool_from_columns(cols: dict[str, np.ndarray], source: str) -> dict[str, Any] | None:
