@@ -9,6 +9,9 @@
   kept coming out, is scipy.fft.rfft2 / irfft2's bit for bit;
 - the compiled pairwise sum is numpy.add.reduce's and the removal samples' block means are
   reshape(nb, m).mean(axis=1)'s, bit for bit;
+- a lean run (the five rows only the trace needs kept at the trace's rate) keeps every other row, those
+  five rows' trace samples, and makes their full-rate rows again on demand, all the bits of a full run; a
+  lean run that diverges raises a full run's error; a prefault of part of the rows changes no value.
 """
 
 from __future__ import annotations
@@ -89,3 +92,57 @@ def test_block_means_are_reshape_mean_bit_for_bit(nb, m):
     out = np.empty(nb)
     R.block_means(f, m, nb, out)
     assert np.array_equal(out, f[:nb * m].reshape(nb, m).mean(axis=1))
+
+
+@pytest.mark.parametrize("key,stride", [("sim-seed001-hybrid.yaml", 8), ("sim-seed000-pidff.yaml", 3),
+                                        ("sim-seed003-identified.yaml", 7), ("sim-seed004-hfi.yaml", 1000)])
+def test_lean_run_keeps_the_trace_rows_and_makes_the_full_rows_again(key, stride):
+    import numpy as np
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.sim.cell import LEAN_FIELDS, LeanCellRun, run_cell
+
+    r = load_recipe(FP.ROOT / "recipes" / key)
+    traj = plan(r).trajectory
+    full = run_cell(traj, r.process, 5, duration_s=1.3)
+    lean = run_cell(traj, r.process, 5, duration_s=1.3, out_stride=stride)
+    assert isinstance(lean, LeanCellRun) and not isinstance(full, LeanCellRun)
+    for name in ("t_s", "force_n", "force_est_n", "force_cmd_n", "surface_err_mm", "xy_mm", "speed_mm_s", "dir_xy"):
+        assert np.array_equal(getattr(lean, name), getattr(full, name)), name
+    rows = lean.trace_rows(stride)
+    assert lean.trace_rows(stride + 1) is None
+    for name in LEAN_FIELDS:
+        assert np.array_equal(rows[name], getattr(full, name)[::stride]), name
+    for name in LEAN_FIELDS:  # asked for, the full-rate rows: the loop run again, the same bits
+        assert np.array_equal(getattr(lean, name), getattr(full, name)), name
+
+
+def test_lean_run_that_diverges_names_the_same_step_as_a_full_one():
+    from finplan.errors import SimulationDivergedError
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.sim.cell import run_cell
+
+    # unstable gains (tests/test_sim_backend.py's case)
+    r = load_recipe(FP.ROOT / "recipes" / "sim-seed004-hfi.yaml",
+                    ["process.controller=impedance", "process.gains.m=0.5", "process.gains.b=1"])
+    traj = plan(r).trajectory
+    msgs = []
+    for stride in (1, 4):
+        with pytest.raises(SimulationDivergedError) as exc:
+            run_cell(traj, r.process, 0, out_stride=stride)
+        msgs.append(str(exc.value))
+    assert "diverged at t = " in msgs[0] and msgs[0] == msgs[1]
+
+
+def test_prefault_of_part_of_the_rows_changes_no_value():
+    import numpy as np
+
+    from finplan.sim import pages
+
+    out = np.zeros((5, 2_000_000))
+    lens = [2_000_000, 10, 0, 250_001, 1_999_999]
+    with pages.Prefault(out, lens):
+        pass
+    assert not out.any()

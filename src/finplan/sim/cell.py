@@ -269,6 +269,7 @@ def build_config(process: ProcessSpec, resolved: dict[str, Any]) -> tuple[np.nda
     icfg[K.I_FFT_HOP] = max(1, int(round(fl.fft_hop_s * fl.fft_rate_hz)))
     icfg[K.I_MED_N] = fl.median_n
     icfg[K.I_FILT_INPUT] = 1 if ei.filters_on == "input" else 0
+    icfg[K.I_OUT_STRIDE] = 1
 
     k_hat = gains.get("k_hat_n_mm", process.contact.stiffness_n_mm)
     m_act = _act.moving_mass_kg(ai.name, ap)
@@ -348,16 +349,70 @@ def _diverged(process: ProcessSpec, resolved: dict[str, Any], P: np.ndarray, t_s
         f"the loop is unstable with these gains")
 
 
+#: CellRun's fields kept at the trace's rate only by a lean run (kernel.LEAN_ROWS, in that order)
+LEAN_FIELDS = ("force_meas_n", "z_cmd_mm", "z_mm", "drive", "notch_hz")
+
+
+def _lean_field(name: str) -> property:
+    """A field of :class:`LeanCellRun`: the full-rate row, made by :meth:`LeanCellRun.full_rows` when first
+    asked for."""
+
+    def get(self: "LeanCellRun") -> FloatArray:
+        v = self.__dict__.get("_" + name)
+        if v is None:
+            self.full_rows()
+            v = self.__dict__["_" + name]
+        return v
+
+    def put(self: "LeanCellRun", value: Any) -> None:  # the dataclass's __init__ (object.__setattr__)
+        self.__dict__["_" + name] = value
+
+    return property(get, put, doc=f"{name} at every control step (made again on first access)")
+
+
+class LeanCellRun(CellRun):
+    """A :class:`CellRun` whose rows of :data:`LEAN_FIELDS` the loop kept only every ``stride``-th step
+    (``lean[name]``: those samples, ``row[::stride]``): what the trace needs, without the pages of five
+    full-rate rows.  Asked for, a full-rate row is made by running the same loop again (``rerun``: the
+    same inputs, the same bits) and kept."""
+
+    def __init__(self, *fields: Any, stride: int, lean: dict[str, FloatArray], rerun: Any) -> None:
+        super().__init__(*fields)
+        object.__setattr__(self, "stride", int(stride))
+        object.__setattr__(self, "lean", dict(lean))
+        object.__setattr__(self, "_rerun", rerun)
+
+    def full_rows(self) -> None:
+        """Make every row of :data:`LEAN_FIELDS` at the control rate (the loop run again, in full)."""
+        full = self._rerun()
+        for name in LEAN_FIELDS:
+            self.__dict__["_" + name] = getattr(full, name)
+
+    def trace_rows(self, stride: int) -> "dict[str, FloatArray] | None":
+        """The rows of :data:`LEAN_FIELDS` at every ``stride``-th step, if this run kept them (else None)."""
+        return self.lean if stride == self.stride else None
+
+
+for _name in LEAN_FIELDS:
+    setattr(LeanCellRun, _name, _lean_field(_name))
+del _name
+
+
 def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float | None = None,
-             python: bool = False, inputs: str = "loop") -> CellRun:
+             python: bool = False, inputs: str = "loop", out_stride: int = 1) -> CellRun:
     """Run the force loop of ``process`` along ``traj`` (a :class:`~finplan.trajectory.model.Trajectory`).
 
     ``python=True`` runs the plain-Python loop (slow; for checks and the benchmark).
     ``inputs``: ``"loop"`` (default) lets the compiled loop make the per-step inputs itself
     (:func:`loop_inputs`); ``"numpy"`` builds them as arrays first (:func:`cell_inputs`, the reference:
     the same values within a few hundred ulp, see :mod:`finplan.sim.kernel`; several times the loop's cost).
+    ``out_stride`` > 1 (with ``inputs="loop"``): a lean run (:class:`LeanCellRun`), the rows of
+    :data:`LEAN_FIELDS` kept at every ``out_stride``-th step only (the trace's), the same values.
     Raises SimulationDivergedError if the loop goes unstable.
     """
+    out_stride = int(out_stride)
+    if out_stride > 1 and inputs == "loop":
+        return _run_lean(traj, process, seed, duration_s, python, out_stride)
     resolved = check_process(process)
     icfg, P = build_config(process, resolved)
     status = np.full(2, -1, dtype=np.int64)
@@ -395,5 +450,42 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
                    float(process.rate_hz), info)
 
 
-__all__ = ["CellRun", "run_cell", "check_process", "build_config", "cell_inputs", "loop_inputs", "LoopInputs",
+def _run_lean(traj: Any, process: ProcessSpec, seed: int, duration_s: float | None, python: bool,
+              stride: int) -> LeanCellRun:
+    """:func:`run_cell` with the rows of :data:`LEAN_FIELDS` kept every ``stride``-th step only."""
+    resolved = check_process(process)
+    icfg, P = build_config(process, resolved)
+    icfg[K.I_OUT_STRIDE] = stride
+    status = np.full(2, -1, dtype=np.int64)
+    li = loop_inputs(traj, process, seed, duration_s)
+    n = li.n
+    n_t = -(-n // stride)  # the steps 0, stride, 2 stride, ...
+    out = np.empty((K.N_OUT, n))  # the lean rows' pages past n_t are never touched
+    lens = [n_t if r in K.LEAN_ROWS else n for r in range(K.N_OUT)]
+    gloop = K.gen_loop_py if python else K.gen_loop
+    none = np.zeros(1)
+    with Prefault(out, lens):
+        gloop(icfg, P, 1, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, li.f_cmd, none, none, none, li.noise,
+              none, out, status)
+    if status[0] >= 0:  # the error names the first bad step of the full-rate rows: run again in full
+        run_cell(traj, process, seed, duration_s, python=python)
+        raise _diverged(process, resolved, P, li.t_s, out, int(status[0]))  # pragma: no cover - raised above
+    dir_xy = out[K.O_DIRX:K.O_DIRY + 1].T
+    first = int(li.gi[K.GI_FIRST_MOVE])
+    if first > 0:
+        dir_xy[:first] = dir_xy[first]
+    info = {"gains": resolved["gains"], "actuator_params": resolved["actuator_params"],
+            "max_force_n": resolved["max_force_n"], "k_hat_n_mm": float(P[K.P_K_HAT]),
+            "m_hat_kg": float(P[K.P_M_HAT])}
+    lean = {name: out[row, :n_t] for name, row in zip(LEAN_FIELDS, K.LEAN_ROWS)}
+
+    def rerun() -> CellRun:
+        return run_cell(traj, process, seed, duration_s, python=python)
+
+    return LeanCellRun(li.t_s, out[K.O_FORCE], None, out[K.O_EST], li.f_cmd, None, None, None, None,
+                       out[K.O_ERR], out[K.O_X:K.O_ZP + 1].T, out[K.O_SPEED], dir_xy, float(process.rate_hz), info,
+                       stride=stride, lean=lean, rerun=rerun)
+
+
+__all__ = ["CellRun", "LeanCellRun", "LEAN_FIELDS", "run_cell", "check_process", "build_config", "cell_inputs", "loop_inputs", "LoopInputs",
            "resolve_gains", "InputError"]

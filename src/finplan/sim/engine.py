@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import InputError, ProjectionError
 from ..tolerances import TOL
 from . import metrics as M
-from .cell import CellRun, run_cell
+from .cell import LEAN_FIELDS, CellRun, LeanCellRun, run_cell
 from .removal import RemovalMap, footprint_of, removal_along_path, removal_map, removal_samples
 from .roughness import PatchResult, patch_sample_s, process_patch
 from .spec import ProcessSpec
@@ -155,7 +155,10 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
         check_inside(trajectory, bounds_mm)
     ss = np.random.SeedSequence(seed)
     s_cell, s_patch = (int(s.generate_state(1)[0]) for s in ss.spawn(2))
-    run = run_cell(trajectory, process, s_cell, duration_s, python=python)
+    # a lean run: the rows only the trace needs (sensor signal, z command and position, drive, notch) kept at
+    # the trace's rate (the run's other rows, and these in full when asked for, are the same bits)
+    run = run_cell(trajectory, process, s_cell, duration_s, python=python,
+                   out_stride=trace_step(process.rate_hz, process.trace_hz))
 
     # the removal map over the path: on a helper thread where a second CPU may be used (its FFTs and numpy's
     # passes run without the GIL), while this one takes the force statistics and the roughness patch (the
@@ -279,13 +282,21 @@ def _force_and_patch(run: CellRun, trajectory: Any, process: ProcessSpec, fp: An
     return summary, patch
 
 
+def trace_step(rate_hz: float, trace_hz: float | None) -> int:
+    """Control steps per trace row (1: every step)."""
+    return 1 if trace_hz is None else max(1, int(round(rate_hz / trace_hz)))
+
+
 def make_trace(run: CellRun, trace_hz: float | None) -> dict[str, np.ndarray]:
     """The trace columns at ``trace_hz`` (every control step if None)."""
-    step = 1 if trace_hz is None else max(1, int(round(run.rate_hz / trace_hz)))
+    step = trace_step(run.rate_hz, trace_hz)
     sl = slice(0, None, step)
+    kept = run.trace_rows(step) if isinstance(run, LeanCellRun) else None
+    if kept is None:  # a full-rate run: every row sampled here
+        kept = {name: getattr(run, name)[sl] for name in LEAN_FIELDS}
     return {
         "t_s": run.t_s[sl], "force_n": run.force_n[sl], "force_cmd_n": run.force_cmd_n[sl],
-        "force_est_n": run.force_est_n[sl], "z_cmd_mm": run.z_cmd_mm[sl], "z_mm": run.z_mm[sl],
-        "force_meas_n": run.force_meas_n[sl], "drive_n": run.drive[sl], "notch_hz": run.notch_hz[sl],
+        "force_est_n": run.force_est_n[sl], "z_cmd_mm": kept["z_cmd_mm"], "z_mm": kept["z_mm"],
+        "force_meas_n": kept["force_meas_n"], "drive_n": kept["drive"], "notch_hz": kept["notch_hz"],
         "surface_err_mm": run.surface_err_mm[sl], "x_mm": run.xy_mm[sl, 0], "y_mm": run.xy_mm[sl, 1],
     }

@@ -26,7 +26,10 @@ from ..control import filters as _f
 I_CTRL, I_EST, I_ACT, I_IDEAL, I_SUB, I_LOOP_N, I_SENS_N, I_DELAY_N, I_NF = range(9)
 I_F0 = 9  # four filter slots: 9..12
 I_FFT_N, I_FFT_HOP, I_FFT_DEC, I_MED_N, I_FILT_INPUT = 13, 14, 15, 16, 17
-N_ICFG = 18
+#: the stride of the rows kept only at the trace's rate (LEAN_ROWS): step k's values go to column k // stride
+#: when k % stride == 0 (1, the default: every row at every step, in place)
+I_OUT_STRIDE = 18
+N_ICFG = 19
 
 # --- float constants: P[...] -------------------------------------------------------------
 (P_DT, P_K_ENV, P_C_ENV, P_GAP, P_K_HAT, P_M_HAT, P_BIAS, P_DIV_F, P_DIV_MM,
@@ -41,6 +44,9 @@ O_FORCE, O_MEAS, O_EST, O_ZCMD, O_Z, O_DRIVE, O_FC = range(7)
 #: the inputs the loop made itself (generating mode): planned point, speed, travel direction, surface error
 O_X, O_Y, O_ZP, O_SPEED, O_DIRX, O_DIRY, O_ERR = range(7, 14)
 N_OUT = 14
+#: the rows written at the output stride icfg[I_OUT_STRIDE] (compacted at the start of their rows: the rest
+#: of those rows is never touched); every other row is written at every step
+LEAN_ROWS = (O_MEAS, O_ZCMD, O_Z, O_DRIVE, O_FC)
 
 # --- the inputs made inside the loop (generating mode): G[...] float constants, gi[...] integers ------------
 (G_T0, G_TLO, G_THI, G_OFFSET, G_TAN_TILT, G_XC, G_WAVE_HALF, G_TWO_PI, G_LAM, G_PH0, G_PH1, G_TRACK_C,
@@ -426,7 +432,9 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
     point, speed, direction and surface error to out[O_X..O_ERR] (the direction
     of the steps before the first one that moves is left (1, 0); gi[GI_FIRST_MOVE]
     says which step that is).  ``status`` (2,) int: status[0] is the step at which a
-    divergence was detected (checked every 32 periods; -1 if none).
+    divergence was detected (checked every 32 periods; -1 if none).  The rows of
+    :data:`LEAN_ROWS` are written every icfg[I_OUT_STRIDE]-th step only, at column
+    k // stride (by default every step, at column k).
     """
     n = f_cmd.shape[0]
     dt = P[P_DT]
@@ -519,6 +527,11 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
     sens_c = 0
     loop_c = 1
     div_c = 32
+    out_stride = icfg[I_OUT_STRIDE]
+    if out_stride < 1:
+        out_stride = 1
+    out_c = 1
+    out_k = 0
     # generating mode: gen_chunk makes the inputs GEN_BLOCK steps at a time, always at least one step ahead
     # (the rate and the direction need the next step), into out's rows and the ring; read back here
     gi[GI_FIRST_MOVE] = -1
@@ -902,12 +915,16 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
                 x += h * v
 
         out[O_FORCE, k] = f_true
-        out[O_MEAS, k] = meas
         out[O_EST, k] = f_hat
-        out[O_ZCMD, k] = zc
-        out[O_Z, k] = x
-        out[O_DRIVE, k] = drive
-        out[O_FC, k] = fs[_NOTCH + 9]
+        out_c -= 1
+        if out_c <= 0:  # every out_stride-th step (every step by default), compacted: column k // out_stride
+            out_c = out_stride
+            out[O_MEAS, out_k] = meas
+            out[O_ZCMD, out_k] = zc
+            out[O_Z, out_k] = x
+            out[O_DRIVE, out_k] = drive
+            out[O_FC, out_k] = fs[_NOTCH + 9]
+            out_k += 1
         # 7. divergence, checked every 32 periods (NaN and inf persist); the caller finds the first bad step
         div_c -= 1
         if div_c <= 0:

@@ -74,10 +74,13 @@ class Prefault:
     (joined when the block ends, whatever happens in it).
 
     ``started`` says whether the thread runs; ``done`` whether it went through every row to the end.
+    ``row_len`` (rows,) : how much of each row the loop writes (default: all of it); the rest of a row
+    is left untouched (never faulted in).
     """
 
-    def __init__(self, out: np.ndarray) -> None:
+    def __init__(self, out: np.ndarray, row_len: "list[int] | None" = None) -> None:
         self.out = out
+        self.row_len = None if row_len is None else [int(x) for x in row_len]
         self.started = False
         self.done = False
         self._stop = threading.Event()
@@ -98,11 +101,14 @@ class Prefault:
         out = self.out
         base = int(out.ctypes.data)
         row_bytes = out.shape[1] * out.itemsize
+        used = [row_bytes] * out.shape[0] if self.row_len is None else [n * out.itemsize for n in self.row_len]
         for lo in range(0, row_bytes, SLICE_BYTES):
-            hi = min(row_bytes, lo + SLICE_BYTES)
             for r in range(out.shape[0]):
                 if self._stop.is_set():
                     return
+                hi = min(used[r], lo + SLICE_BYTES)
+                if hi <= lo:
+                    continue
                 a = base + r * row_bytes + lo
                 start = -(-a // _PAGE) * _PAGE          # whole pages inside [a, a + hi - lo)
                 end = (a + hi - lo) // _PAGE * _PAGE
