@@ -296,3 +296,62 @@ def test_minimal_frames_given_or_own_directions(monkeypatch) -> None:
     p[302] = p[300]
     assert spin._minimal_compiled(p, nrm, c, None, 0.0, 0.0) is None
     _assert_frames_equal(*_frames_both(monkeypatch, p, nrm, b, "minimal"))
+
+
+# --- toolpaths --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name,sets", [("die-stl-hilbert.yaml", ["path.order=6"]), ("die-zigzag.yaml", []),
+                                       ("die-hilbert4.yaml", []), ("step-die-holed-hilbert.yaml", []),
+                                       ("die-stl-hilbert.yaml", ["path.order=3", "path.normal=face",
+                                                                 "path.region.direction=[0.1, 0.05, -1]"])])
+def test_toolpath_bit_for_bit(monkeypatch, name, sets) -> None:
+    """generate_toolpath with the compiled passes (mesh hits and rays, arc length and corners) and without."""
+    from finplan.geometry import load_surface, mesh
+    from finplan.recipe import load_recipe
+    from finplan.toolpaths import generate_toolpath, model
+
+    r = load_recipe(ROOT / "recipes" / name, sets)
+    monkeypatch.setattr(mesh.MeshSurface, "PLANE_MIN_POINTS", 1)  # the compiled rays on every projection
+    fast = generate_toolpath(load_surface(r.surface), r.path, r.tool)
+    with monkeypatch.context() as m:
+        m.setattr(model, "_fg", None)
+        m.setattr(mesh, "_fg", None)
+        ref = generate_toolpath(load_surface(r.surface), r.path, r.tool)
+    for f in ("points_mm", "normals", "s_mm", "breaks", "corner_rad"):
+        assert _same(getattr(fast, f), getattr(ref, f)), f
+    assert fast.meta == ref.meta
+    q = np.linspace(0.0, fast.length_mm, 777)
+    for a, b in zip(fast.locate(q), ref.locate(q)):
+        assert _same(a, b)
+
+
+def test_project_plane_bit_for_bit_or_declines() -> None:
+    from finplan.toolpaths.region import PlaneChart
+
+    surf = _stl_surface()
+    rng = np.random.default_rng(11)
+    for direction, ok in (((0.0, 0.0, -1.0), True), ((0.0, 0.0, 1.0), True), ((1.0, 0.0, 0.0), True),
+                          ((0.0, 0.3, -1.0), False)):
+        chart = PlaneChart(surf, direction)
+        (a0, b0), (a1, b1) = chart.box
+        c = np.column_stack([rng.uniform(a0, a1, 20000), rng.uniform(b0, b1, 20000)])
+        ref = surf.project(chart.to_3d(c), chart.direction, normal="vertex", strict=False)
+        got = surf.project_plane(c, chart.e1, chart.e2, chart.direction, "vertex", False)
+        if not ok or not ref.hit.all():
+            assert got is None
+            continue
+        for a, b in ((got.points_mm, ref.points_mm), (got.normals, ref.normals), (got.hit, ref.hit),
+                     (got.face, ref.face)):
+            assert _same(a, b)
+    chart = PlaneChart(surf, (0.0, 0.0, -1.0))
+    (a0, b0), (a1, b1) = chart.box
+    inside = np.column_stack([rng.uniform(a0, a1, 20000), rng.uniform(b0, b1, 20000)])
+    got = surf.project_plane(inside, chart.e1, chart.e2, chart.direction, "face", True)
+    ref = surf.project(chart.to_3d(inside), chart.direction, normal="face")
+    assert got is not None and _same(got.points_mm, ref.points_mm) and _same(got.normals, ref.normals)
+    off = inside.copy()
+    off[5] = (1e4, 1e4)  # a miss: project answers (and names the point)
+    assert surf.project_plane(off, chart.e1, chart.e2, chart.direction, "vertex", True) is None
+    off[5] = (np.inf, 0.0)
+    assert surf.project_plane(off, chart.e1, chart.e2, chart.direction, "vertex", True) is None

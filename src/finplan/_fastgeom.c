@@ -462,6 +462,61 @@ done:
     return result;
 }
 
+/* --- toolpaths ------------------------------------------------------------------------------------ */
+
+/* polyline_measure(pts, inner, tiny, s, cos) -> None
+ * model.polyline_toolpath's arc length and corner cosines: s[i] the running sum of the chord lengths
+ * sqrt((x^2 + y^2) + z^2) (numpy's cumsum, in order), and at each inner break b the cosine between chords
+ * b - 1 and b, ((x x' + z z') + y y') / max(|c||c'|, tiny), clipped to [-1, 1] (its arccos stays numpy's). */
+static PyObject *polyline_measure(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer pb, bb, sb, cb;
+    double tiny;
+    if (!PyArg_ParseTuple(args, "y*y*dw*w*", &pb, &bb, &tiny, &sb, &cb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = pb.len / 24, k = bb.len / 8;
+    const int64_t *br = (const int64_t *)bb.buf;
+    if (n < 1 || check_buf("polyline_measure", "s", &sb, n, 8) || check_buf("polyline_measure", "cos", &cb, k, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "polyline_measure: no points");
+        goto done;
+    }
+    for (Py_ssize_t j = 0; j < k; j++)
+        if (br[j] < 1 || br[j] > n - 2) {
+            PyErr_SetString(PyExc_ValueError, "polyline_measure: inner breaks must lie in 1..n-2");
+            goto done;
+        }
+    {
+        const double *p = (const double *)pb.buf;
+        double *so = (double *)sb.buf, *co = (double *)cb.buf;
+        Py_BEGIN_ALLOW_THREADS
+        so[0] = 0.0;
+        for (Py_ssize_t i = 0; i + 1 < n; i++) {
+            const double *a = p + 3 * i;
+            const double cx = a[3] - a[0], cy = a[4] - a[1], cz = a[5] - a[2];
+            const double ln = sqrt((cx * cx + cy * cy) + cz * cz);
+            so[i + 1] = i ? so[i] + ln : ln;
+        }
+        for (Py_ssize_t j = 0; j < k; j++) {
+            const double *a = p + 3 * (br[j] - 1), *b = p + 3 * br[j];
+            const double ux = b[0] - a[0], uy = b[1] - a[1], uz = b[2] - a[2];
+            const double vx = b[3] - b[0], vy = b[4] - b[1], vz = b[5] - b[2];
+            const double lu = sqrt((ux * ux + uy * uy) + uz * uz), lv = sqrt((vx * vx + vy * vy) + vz * vz);
+            const double dot = (ux * vx + uz * vz) + uy * vy;
+            co[j] = np_min(np_max(dot / np_max(lu * lv, tiny), -1.0), 1.0);
+        }
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&pb);
+    PyBuffer_Release(&bb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&cb);
+    return result;
+}
+
 /* --- mesh hits ------------------------------------------------------------------------------------ */
 
 /* mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None
@@ -547,6 +602,56 @@ done:
     PyBuffer_Release(&offs);
     PyBuffer_Release(&pts);
     PyBuffer_Release(&nrm);
+    return result;
+}
+
+/* plane_rays(c, e1, e2, centre, axis, diag, d, origins) -> 1, or 0 where numpy must decide
+ * region.PlaneChart.to_3d then MeshSurface.project's ray origins for a direction d along axis `axis` (d[axis]
+ * = +-1, the others 0): p = a e1 + b e2 column by column, back = |(p - centre) . d| + diag (the dot is exact:
+ * one term of +-1, the others zero, whatever the order of its sum) and origins = p - back d; 0 where a
+ * point is not finite or beyond 1e300 (then the products by zero are not exactly zero: numpy's case). */
+static PyObject *plane_rays(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer cb, e1b, e2b, ctb, db, ob;
+    int axis;
+    double diag;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*idy*w*", &cb, &e1b, &e2b, &ctb, &axis, &diag, &db, &ob))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = cb.len / 16;
+    if (e1b.len != 24 || e2b.len != 24 || ctb.len != 24 || db.len != 24 || axis < 0 || axis > 2
+        || check_buf("plane_rays", "origins", &ob, 3 * n, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "plane_rays: e1, e2, centre, d must be 3 float64, axis 0..2");
+        goto done;
+    }
+    {
+        const double *c = (const double *)cb.buf, *e1 = (const double *)e1b.buf, *e2 = (const double *)e2b.buf;
+        const double *ct = (const double *)ctb.buf, *d = (const double *)db.buf;
+        double *o = (double *)ob.buf;
+        int ok = 1;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = 0; r < n && ok; r++) {
+            const double a = c[2 * r], b = c[2 * r + 1];
+            double p[3];
+            for (int k = 0; k < 3; k++) {
+                p[k] = a * e1[k] + b * e2[k];
+                if (!(fabs(p[k]) <= 1e300))
+                    ok = 0;
+            }
+            const double back = fabs(p[axis] - ct[axis]) + diag;
+            for (int k = 0; k < 3; k++)
+                o[3 * r + k] = p[k] - back * d[k];
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromLong(ok);
+    }
+done:
+    PyBuffer_Release(&cb);
+    PyBuffer_Release(&e1b);
+    PyBuffer_Release(&e2b);
+    PyBuffer_Release(&ctb);
+    PyBuffer_Release(&db);
+    PyBuffer_Release(&ob);
     return result;
 }
 
@@ -983,6 +1088,7 @@ static PyMethodDef methods[] = {
     {"frames_quats", frames_quats, METH_VARARGS,
      "frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> the chunk's flip parity (0 or 1)"},
     {"corner_tail", corner_tail, METH_VARARGS, "corner_tail(q, q_in, corners, d) -> None"},
+    {"polyline_measure", polyline_measure, METH_VARARGS, "polyline_measure(pts, inner, tiny, s, cos) -> None"},
     {"mesh_hits", mesh_hits, METH_VARARGS,
      "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},
     {"sweep_trapezoid", sweep_trapezoid, METH_VARARGS, "sweep_trapezoid(bound, h, amax, vmax, reach_rel, out) -> None"},
@@ -993,6 +1099,7 @@ static PyMethodDef methods[] = {
     {"segment_times_quad", segment_times_quad, METH_VARARGS,
      "segment_times_quad(s0, t0, v0, a0, jerk, dur, length, tiny, s, t, seg) -> -1 or a query numpy must answer"},
     {"speed_accel", speed_accel, METH_VARARGS, "speed_accel(t0, v0, a0, jerk, dur, duration, t, hint, v, a) -> None"},
+    {"plane_rays", plane_rays, METH_VARARGS, "plane_rays(c, e1, e2, centre, axis, diag, d, origins) -> 1 or 0"},
     {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},
     {NULL, NULL, 0, NULL}};
 

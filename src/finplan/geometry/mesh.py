@@ -222,6 +222,42 @@ class MeshSurface(Surface):
                                       f"the ray along {np.round(d, 4).tolist()} misses the mesh")
         return SurfaceSample(out_p, out_n, hit, tri)
 
+    #: chart points from which :meth:`project_plane` takes its compiled path
+    PLANE_MIN_POINTS = 10_000
+
+    def project_plane(self, chart_mm: FloatArray, e1: FloatArray, e2: FloatArray, direction: Any, normal: str,
+                      strict: bool) -> SurfaceSample | None:
+        """``project(a e1 + b e2 for the (n, 2) chart points (a, b), direction, normal, strict)``, the points
+        and rays made by one compiled pass, where the direction lies along an axis and every ray hits: the
+        same bits (tests/test_perf_path4.py).  None where :meth:`project` must answer (no compiled pass, few
+        points, another direction, a bad argument, a miss)."""
+        c = np.asarray(chart_mm)
+        if _fg is None or c.dtype != np.float64 or c.ndim != 2 or c.shape[1] != 2 or len(c) < self.PLANE_MIN_POINTS:
+            return None
+        d = np.asarray(direction, dtype=float)
+        if d.shape != (3,) or normal not in ("vertex", "face"):
+            return None
+        dn = np.linalg.norm(d)
+        if not np.isfinite(dn) or dn == 0:
+            return None
+        d = d / dn
+        nz = np.flatnonzero(d)
+        if len(nz) != 1 or abs(float(d[nz[0]])) != 1.0:
+            return None
+        lo, hi = self.bounds_mm
+        centre, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo)) + 1.0
+        origins = np.empty((len(c), 3))
+        if not _fg.plane_rays(np.ascontiguousarray(c), np.ascontiguousarray(e1, dtype=float),
+                              np.ascontiguousarray(e2, dtype=float), np.ascontiguousarray(centre, dtype=float),
+                              int(nz[0]), diag, d, origins):
+            return None
+        tri = self._first_hits(origins, d)
+        hit = tri >= 0
+        if not hit.all():
+            return None
+        out_p, out_n = self._hits(tri, origins, d, normal)
+        return SurfaceSample(out_p, out_n, hit, tri)
+
     def _first_hits(self, origins: FloatArray, d: FloatArray) -> IntArray:
         """(n,) int64 - the first triangle hit by each ray ``origins + t d`` (t > 0), -1 for a miss.
 

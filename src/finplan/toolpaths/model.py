@@ -12,6 +12,11 @@ from .._types import BoolArray, FloatArray, IntArray
 from ..errors import PathError
 from ..tolerances import TINY, TOL
 
+try:  # the optional compiled pass (setup.py builds it where a C compiler is found): the same bits
+    from .. import _fastgeom as _fg
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _fg = None
+
 if TYPE_CHECKING:  # pragma: no cover
     from ..recipe import PathSpec
     from .region import Chart
@@ -174,19 +179,16 @@ def polyline_toolpath(chart: "Chart", chart_pts: FloatArray, path: "PathSpec", p
         dense[-1] = c[-1]
     sample = chart.sample(dense)
     pts, nrm = sample.points_mm, sample.normals
-    chord = np.diff(pts, axis=0)
-    chord_len = row_norm(chord)
-    s = np.zeros(len(pts))
-    np.cumsum(chord_len, out=s[1:])
     breaks = start[corner_v]
     corner = np.zeros(max(len(breaks) - 2, 0))
-    if len(breaks) > 2:  # turning angle of the surface polyline at each inner break
-        b = breaks[1:-1]
-        cx, cy, cz = chord[:, 0], chord[:, 1], chord[:, 2]
-        # chord[b - 1] . chord[b], summed (x + z) + y like einsum("ij,ij->i"), without (m, 3) gathers
-        dot = (cx[b - 1] * cx[b] + cz[b - 1] * cz[b]) + cy[b - 1] * cy[b]
-        cos = dot / np.maximum(chord_len[b - 1] * chord_len[b], TINY)
-        corner = np.arccos(np.clip(cos, -1.0, 1.0))
+    if _fg is not None and pts.dtype == np.float64 and pts.flags.c_contiguous and pts.ndim == 2 and pts.shape[1] == 3:
+        # the arc length and the corners' cosines in one compiled pass (the same sums and bits)
+        s = np.empty(len(pts))
+        cos = np.empty(len(corner))
+        _fg.polyline_measure(pts, np.ascontiguousarray(breaks[1:-1], dtype=np.int64), TINY, s, cos)
+        corner = np.arccos(cos)
+    else:
+        s, corner = _measure_numpy(pts, breaks, corner)
 
     def locate(s_query: FloatArray) -> tuple[FloatArray, FloatArray]:
         q = np.asarray(s_query, float)
@@ -200,6 +202,23 @@ def polyline_toolpath(chart: "Chart", chart_pts: FloatArray, path: "PathSpec", p
             "surface_stretch": probe.stretch, "surface_curvature_per_mm": probe.curvature_per_mm}
     info.update(meta or {})
     return Toolpath(pts, nrm, s, breaks.astype(np.int64), corner, pattern, locate, None, info)
+
+
+def _measure_numpy(pts: FloatArray, breaks: IntArray, corner: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The arc length (n,) [mm] of the points (n, 3) and the turning angle [rad] at each inner break
+    (``corner`` zeros of their count): the reference of the compiled ``polyline_measure``."""
+    chord = np.diff(pts, axis=0)
+    chord_len = row_norm(chord)
+    s = np.zeros(len(pts))
+    np.cumsum(chord_len, out=s[1:])
+    if len(breaks) > 2:  # turning angle of the surface polyline at each inner break
+        b = breaks[1:-1]
+        cx, cy, cz = chord[:, 0], chord[:, 1], chord[:, 2]
+        # chord[b - 1] . chord[b], summed (x + z) + y like einsum("ij,ij->i"), without (m, 3) gathers
+        dot = (cx[b - 1] * cx[b] + cz[b - 1] * cz[b]) + cy[b - 1] * cy[b]
+        cos = dot / np.maximum(chord_len[b - 1] * chord_len[b], TINY)
+        corner = np.arccos(np.clip(cos, -1.0, 1.0))
+    return s, corner
 
 
 def spacing_reason(path: "PathSpec", probe: Any, spacing_mm: float) -> str:

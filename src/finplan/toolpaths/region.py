@@ -348,7 +348,10 @@ class PlaneChart(Chart):
     def sample(self, chart_mm: Any, strict: bool = True) -> "SurfaceSample":
         c = np.asarray(chart_mm, float).reshape(-1, 2)
         if not self.surface.is_parametric:
-            s = self.surface.project(self.to_3d(c), self.direction, normal=self.normal, strict=strict)
+            plane = getattr(self.surface, "project_plane", None)  # a mesh's compiled path (the same bits)
+            s = plane(c, self.e1, self.e2, self.direction, self.normal, strict) if plane is not None else None
+            if s is None:
+                s = self.surface.project(self.to_3d(c), self.direction, normal=self.normal, strict=strict)
             return s
         return self._project_parametric(c, strict)
 
