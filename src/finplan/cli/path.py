@@ -23,8 +23,9 @@ class OutputFormat(str, Enum):
 @path_app.command("generate")
 def generate(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML file."),
              output: Optional[Path] = typer.Option(None, "--output", "-o", metavar="FILE",
-                                                   help="Trajectory or program to write: .csv, .json, "
-                                                        ".ngc/.nc/.gcode (by extension); '-' writes it to stdout "
+                                                   help="Trajectory or program to write, by extension: .csv, .json, "
+                                                        ".parquet, G-code .ngc/.nc/.gcode, robot programs .script "
+                                                        "(URScript), .src (KRL), .mod (RAPID); '-' writes it to stdout "
                                                         "and prints no summary. Default: none (summary only)."),
              output_format: Optional[OutputFormat] = typer.Option(
                  None, "--output-format", help="Format of --output whatever its extension "
