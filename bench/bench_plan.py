@@ -45,6 +45,22 @@ def numpy_reference():
             m._fg = s
 
 
+def best_wall_cpu(fns: dict, repeat: int) -> tuple[dict, dict]:
+    """Best wall time and best process CPU time of each function [s], in interleaved rounds after a warm-up
+    (CPU time is steadier on a busy machine; with helper threads it counts both)."""
+    for fn in fns.values():
+        fn()
+    wall = {k: float("inf") for k in fns}
+    cpu = dict(wall)
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            c, t = time.process_time(), time.perf_counter()
+            fn()
+            wall[k] = min(wall[k], time.perf_counter() - t)
+            cpu[k] = min(cpu[k], time.process_time() - c)
+    return wall, cpu
+
+
 def stage_fns(order: int) -> tuple[dict, int, object]:
     """The stage functions of the STL recipe's plan at ``order`` (inputs made once), and its point count."""
     from finplan.planning import plan
@@ -99,25 +115,26 @@ def main() -> None:
     print(f"bench_plan: the die STL recipe, Hilbert order {hi} ({n_hi:,} path points) less order {lo} "
           f"({n_lo:,}); compiled stages built: {HAVE_COMPILED}; {load()}")
     c0 = time.process_time()
-    fast = best_of_each(fns, args.repeat)
+    fast, fast_cpu = best_wall_cpu(fns, args.repeat)
     with numpy_reference():
-        ref = best_of_each({k: v for k, v in fns.items() if "@" in k}, args.repeat)
+        ref, ref_cpu = best_wall_cpu({k: v for k, v in fns.items() if "@" in k}, args.repeat)
     cpu = time.process_time() - c0
     dn = n_hi - n_lo
-    per_ray = fast["ray"] / len(xy)
-    print(f"  raw ray cast of the {len(xy):,} points: intersects_id {per_ray * 1e6:.3f} us a point"
-          + (f", the bare embree scene {fast['embree'] / len(xy) * 1e6:.3f} us a point" if "embree" in fast else ""))
-    print(f"  {'stage':10s} {'compiled':>22s} {'numpy reference':>22s}   marginal per point, x the raw cast "
-          f"(intersects_id)")
-    for k in f_hi:
-        mf = (fast[f"{k}@hi"] - fast[f"{k}@lo"]) / dn
-        mr = (ref[f"{k}@hi"] - ref[f"{k}@lo"]) / dn
-        print(f"  {k:10s} {mf * 1e6:8.3f} us = {mf / per_ray:5.2f}x {mr * 1e6:10.3f} us = {mr / per_ray:5.2f}x   "
-              f"(order {hi}: {fast[f'{k}@hi']:.4f} s vs {ref[f'{k}@hi']:.4f} s; {mr / mf if mf > 0 else float('inf'):.1f}x "
-              f"faster)")
-    plan_per = (fast["plan@hi"] - fast["plan@lo"]) / dn
-    print(f"  the plan's marginal: {plan_per * 1e6:.3f} us a point = {plan_per / per_ray:.2f}x the raw cast "
-          f"(target about 0.35 us, so that the command can reach 3x)")
+    for label, f, r in (("wall", fast, ref), ("CPU", fast_cpu, ref_cpu)):
+        per_ray = f["ray"] / len(xy)
+        print(f"  [{label} time] raw ray cast of the {len(xy):,} points: intersects_id {per_ray * 1e6:.3f} us a point"
+              + (f", the bare embree scene {f['embree'] / len(xy) * 1e6:.3f} us a point" if "embree" in f else ""))
+        print(f"  {'stage':10s} {'compiled':>22s} {'numpy reference':>22s}   marginal per point, x the raw cast "
+              f"(intersects_id)")
+        for k in f_hi:
+            mf = (f[f"{k}@hi"] - f[f"{k}@lo"]) / dn
+            mr = (r[f"{k}@hi"] - r[f"{k}@lo"]) / dn
+            print(f"  {k:10s} {mf * 1e6:8.3f} us = {mf / per_ray:5.2f}x {mr * 1e6:10.3f} us = {mr / per_ray:5.2f}x   "
+                  f"(order {hi}: {f[f'{k}@hi']:.4f} s vs {r[f'{k}@hi']:.4f} s; "
+                  f"{mr / mf if mf > 0 else float('inf'):.1f}x faster)")
+        plan_per = (f["plan@hi"] - f["plan@lo"]) / dn
+        print(f"  the plan's marginal: {plan_per * 1e6:.3f} us a point = {plan_per / per_ray:.2f}x the raw cast "
+              f"(target about 0.35 us, so that the command can reach 3x)")
     print(f"  CPU time of the timed rounds {cpu:.2f} s; {load()}")
 
 

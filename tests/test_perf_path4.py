@@ -142,9 +142,13 @@ def _stl_surface():
 
 @pytest.mark.parametrize("normal", ["vertex", "face"])
 @pytest.mark.parametrize("direction", [(0.0, 0.0, -1.0), (0.2, -0.1, -1.0)])
-def test_mesh_projection_bit_for_bit(monkeypatch, normal, direction) -> None:
+@pytest.mark.parametrize("threads", [False, True])
+def test_mesh_projection_bit_for_bit(monkeypatch, normal, direction, threads) -> None:
     from finplan.geometry import mesh
 
+    if threads:
+        monkeypatch.setattr(mesh, "THREAD_MIN_ROWS", 10)
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
     surf = _stl_surface()
     rng = np.random.default_rng(7)
     lo, hi = surf.bounds_mm
@@ -239,7 +243,7 @@ def test_trapezoid_phases_refusals_reach_numpy() -> None:
     for v, bad in (([0.0, 60.0, 10.0, 0.0], 0), ([0.0, 10.0, 0.5, 0.0], -1), ([0.0, 10.0, 29.0, 0.0], 2)):
         got = _fastgeom.trapezoid_phases(h, np.array([30.0]), np.array([900.0]), 500.0, TOL.speed_change_rel,
                                          np.array(v), *out)
-        assert got == bad
+        assert got[0] == bad
 
 
 # --- sampling: segment times and speeds ------------------------------------------------------------

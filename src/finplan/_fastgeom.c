@@ -748,9 +748,9 @@ done:
     return result;
 }
 
-/* trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> -1, or the first move numpy must
- * refuse (timing._trapezoid_phases_many: a start or end speed above the feed, a change too steep for the
- * move); v: (m + 1,) the corner speeds (v0 = v[:-1], v1 = v[1:]); vmax, vmax2 (= vmax ** 2 as the
+/* trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> (bad, kept): bad -1, or the first
+ * move numpy must refuse (timing._trapezoid_phases_many: a start or end speed above the feed, a change too steep for the
+ * move); kept: the phases of positive duration; v: (m + 1,) the corner speeds (v0 = v[:-1], v1 = v[1:]); vmax, vmax2 (= vmax ** 2 as the
  * reference computes it): one float64 or one per move. */
 static PyObject *trapezoid_phases(PyObject *Py_UNUSED(self), PyObject *args) {
     Py_buffer h, vmax, vmax2, v, ta, tv, td;
@@ -767,7 +767,7 @@ static PyObject *trapezoid_phases(PyObject *Py_UNUSED(self), PyObject *args) {
     {
         const double *hh = (const double *)h.buf, *vv_ = (const double *)v.buf;
         double *oa = (double *)ta.buf, *ov = (double *)tv.buf, *od = (double *)td.buf;
-        Py_ssize_t bad = -1;
+        Py_ssize_t bad = -1, kept = 0;
         const double keep = 1 - rel;
         Py_BEGIN_ALLOW_THREADS
         for (Py_ssize_t i = 0; i < m; i++) {
@@ -794,9 +794,10 @@ static PyObject *trapezoid_phases(PyObject *Py_UNUSED(self), PyObject *args) {
             oa[i] = a;
             od[i] = d;
             ov[i] = vv > 0 ? t : 0.0;
+            kept += (a > 0) + (ov[i] > 0) + (d > 0);
         }
         Py_END_ALLOW_THREADS
-        result = PyLong_FromSsize_t(bad);
+        result = Py_BuildValue("nn", bad, kept);
     }
 done:
     PyBuffer_Release(&h);
@@ -809,15 +810,16 @@ done:
     return result;
 }
 
-/* assemble_trapezoid(ta, tv, td, amax, v0, count_only, t0, s0, vs, as, dd, move_t, move_s) -> kept segments
+/* assemble_trapezoid(ta, tv, td, amax, v0, kept, t0, s0, vs, as, dd, move_t, move_s) -> kept segments
  * timing._assemble_cols for the trapezoid (3 segments of zero jerk, accelerations amax, 0, -amax): each
  * move's state integrated over its segments, the moves' start times and arc lengths summed in order,
- * the segments of positive duration written (the jerk column is all zero); count_only: the count only. */
+ * the segments of positive duration written (the jerk column is all zero); kept: their count (as
+ * trapezoid_phases returns it), or -1 to count them and return the count only. */
 static PyObject *assemble_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
     Py_buffer ta, tv, td, v0b, t0b, s0b, vsb, asb, ddb, mtb, msb;
     double amax;
-    int count_only;
-    if (!PyArg_ParseTuple(args, "y*y*y*dy*pw*w*w*w*w*w*w*", &ta, &tv, &td, &amax, &v0b, &count_only, &t0b, &s0b, &vsb,
+    Py_ssize_t kept;
+    if (!PyArg_ParseTuple(args, "y*y*y*dy*nw*w*w*w*w*w*w*", &ta, &tv, &td, &amax, &v0b, &kept, &t0b, &s0b, &vsb,
                           &asb, &ddb, &mtb, &msb))
         return NULL;
     PyObject *result = NULL;
@@ -828,11 +830,13 @@ static PyObject *assemble_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
     {
         const double *col[3] = {(const double *)ta.buf, (const double *)tv.buf, (const double *)td.buf};
         const double *v0 = (const double *)v0b.buf;
-        Py_ssize_t kept = 0;
-        for (Py_ssize_t i = 0; i < m; i++)
-            for (int c = 0; c < 3; c++)
-                kept += np_max(col[c][i], 0.0) > 0;
-        if (!count_only) {
+        const int count_only = kept < 0;
+        if (count_only) {
+            kept = 0;
+            for (Py_ssize_t i = 0; i < m; i++)
+                for (int c = 0; c < 3; c++)
+                    kept += np_max(col[c][i], 0.0) > 0;
+        } else {
             if (check_buf("assemble_trapezoid", "t0", &t0b, kept, 8) || check_buf("assemble_trapezoid", "s0", &s0b, kept, 8)
                 || check_buf("assemble_trapezoid", "vs", &vsb, kept, 8) || check_buf("assemble_trapezoid", "as", &asb, kept, 8)
                 || check_buf("assemble_trapezoid", "dd", &ddb, kept, 8)
@@ -848,8 +852,8 @@ static PyObject *assemble_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
                     at_rest = 0;
                     break;
                 }
-            Py_BEGIN_ALLOW_THREADS
             Py_ssize_t pos = 0;
+            Py_BEGIN_ALLOW_THREADS
             mt[0] = 0.0;
             ms[0] = 0.0;
             for (Py_ssize_t i = 0; i < m; i++) {
@@ -884,17 +888,23 @@ static PyObject *assemble_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
                 mt[i + 1] = mt[i] + tr[3];
                 ms[i + 1] = ms[i] + sr[3];
                 for (int c = 0; c < 3; c++) {
-                    if (dv[c] > 0) {
+                    if (dv[c] > 0 && pos < kept) {
                         t0[pos] = tr[c] + mt[i];
                         s0[pos] = sr[c] + ms[i];
                         vs[pos] = vr[c];
                         as[pos] = acc[c];
                         dd[pos] = dv[c];
                         pos++;
+                    } else if (dv[c] > 0) {
+                        pos = kept + 1; /* more than the count given: an error below */
                     }
                 }
             }
             Py_END_ALLOW_THREADS
+            if (pos != kept) {
+                PyErr_SetString(PyExc_ValueError, "assemble_trapezoid: kept is not the count of positive durations");
+                goto done;
+            }
         }
         result = PyLong_FromSsize_t(kept);
     }
@@ -1093,9 +1103,9 @@ static PyMethodDef methods[] = {
      "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},
     {"sweep_trapezoid", sweep_trapezoid, METH_VARARGS, "sweep_trapezoid(bound, h, amax, vmax, reach_rel, out) -> None"},
     {"trapezoid_phases", trapezoid_phases, METH_VARARGS,
-     "trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> -1 or the first refused move"},
+     "trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> (bad, kept)"},
     {"assemble_trapezoid", assemble_trapezoid, METH_VARARGS,
-     "assemble_trapezoid(ta, tv, td, amax, v0, count_only, t0, s0, vs, as, dd, move_t, move_s) -> kept segments"},
+     "assemble_trapezoid(ta, tv, td, amax, v0, kept, t0, s0, vs, as, dd, move_t, move_s) -> kept segments"},
     {"segment_times_quad", segment_times_quad, METH_VARARGS,
      "segment_times_quad(s0, t0, v0, a0, jerk, dur, length, tiny, s, t, seg) -> -1 or a query numpy must answer"},
     {"speed_accel", speed_accel, METH_VARARGS, "speed_accel(t0, v0, a0, jerk, dur, duration, t, hint, v, a) -> None"},

@@ -326,10 +326,12 @@ class MeshSurface(Surface):
         pts = np.empty((m, 3))
         nrm = np.empty((m, 3))
         if _fg is not None and table.flags.c_contiguous and table.dtype == np.float64:
-            # the same arithmetic row by row, compiled (tests/test_perf_path4.py compares the bits)
-            _fg.mesh_hits(table, table.shape[1], np.ascontiguousarray(tri, dtype=np.int64),
-                          np.ascontiguousarray(o, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
-                          normal != "face", _OFFSETS, 0, m, pts, nrm)
+            # the same arithmetic row by row, compiled (tests/test_perf_path4.py compares the bits), in two
+            # halves on two threads where the process may use two CPUs
+            args = (table, table.shape[1], np.ascontiguousarray(tri, dtype=np.int64),
+                    np.ascontiguousarray(o, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
+                    normal != "face", _OFFSETS)
+            _split_rows(lambda a, b: _fg.mesh_hits(*args, a, b, pts, nrm), m)
             return pts, nrm
         for a in range(0, m, _BLOCK):
             b = min(a + _BLOCK, m)
@@ -441,6 +443,39 @@ class MeshSurface(Surface):
             "watertight": self.watertight,
             "ray_engine": engine,
         }
+
+
+#: rows from which the compiled hits run in two halves on two threads
+THREAD_MIN_ROWS = 50_000
+
+
+def _split_rows(fn: Any, m: int) -> None:
+    """``fn(0, m)``, or ``fn(0, m // 2)`` here and ``fn(m // 2, m)`` on a helper thread where there are many rows
+    and :func:`finplan.sim.pages.helper_cpus` allows one (``fn`` releases the GIL; the halves share no output)."""
+    if m >= THREAD_MIN_ROWS:
+        from ..sim.pages import helper_cpus
+
+        if helper_cpus() >= 2:
+            import threading
+
+            err: list[BaseException] = []
+
+            def second() -> None:
+                try:
+                    fn(m // 2, m)
+                except BaseException as e:  # noqa: BLE001 - re-raised on the calling thread
+                    err.append(e)
+
+            t = threading.Thread(target=second)
+            t.start()
+            try:
+                fn(0, m // 2)
+            finally:
+                t.join()
+            if err:
+                raise err[0]
+            return
+    fn(0, m)
 
 
 def unitize_rows(vectors: FloatArray) -> FloatArray:

@@ -803,16 +803,13 @@ def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v: FloatA
     v = back[::-1].copy()
     vm2 = np.ascontiguousarray(v_max ** 2, dtype=float) if np.ndim(v_max) else np.array([v_max ** 2])
     ta, tv, td = np.empty(m), np.empty(m), np.empty(m)
-    if _fg.trapezoid_phases(h, vm, vm2, float(a_max), TOL.speed_change_rel, v, ta, tv, td) >= 0:
-        return None  # numpy names the refused move
+    bad, kept = _fg.trapezoid_phases(h, vm, vm2, float(a_max), TOL.speed_change_rel, v, ta, tv, td)
+    if bad >= 0 or kept == 0:
+        return None  # numpy names the refused move (or keeps the first segment of a path that never moves)
     v0 = v[:-1].copy()
-    none = bytearray()
-    kept = _fg.assemble_trapezoid(ta, tv, td, float(a_max), v0, True, none, none, none, none, none, none, none)
-    if kept == 0:
-        return None
     t0, s0, vs, as_, dd = (np.empty(kept) for _ in range(5))
     move_t, move_s = np.empty(m + 1), np.empty(m + 1)
-    _fg.assemble_trapezoid(ta, tv, td, float(a_max), v0, False, t0, s0, vs, as_, dd, move_t, move_s)
+    _fg.assemble_trapezoid(ta, tv, td, float(a_max), v0, kept, t0, s0, vs, as_, dd, move_t, move_s)
     return PathTiming(t0, s0, vs, as_, np.zeros(kept), dd, move_t, move_s, {"Ta": ta, "Tv": tv, "Td": td})
 
 
