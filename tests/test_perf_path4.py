@@ -201,7 +201,12 @@ def _blend_both(monkeypatch, h, v_max, a_max, v):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("per_move", [False, True])
 def test_trapezoid_blend_bit_for_bit(monkeypatch, seed, per_move) -> None:
+    from finplan.trajectory import timing
     from finplan.trajectory.timing import junction_speeds
+
+    if seed == 2:  # the phases in two halves (threads where allowed)
+        monkeypatch.setattr(timing, "THREAD_MIN_MOVES", 10)
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
 
     rng = np.random.default_rng(seed)
     m = 3000
@@ -359,3 +364,26 @@ def test_project_plane_bit_for_bit_or_declines() -> None:
     assert surf.project_plane(off, chart.e1, chart.e2, chart.direction, "vertex", True) is None
     off[5] = (np.inf, 0.0)
     assert surf.project_plane(off, chart.e1, chart.e2, chart.direction, "vertex", True) is None
+
+
+@pytest.mark.parametrize("name,sets", [("die-stl-hilbert.yaml", ["path.order=5"]), ("die-zigzag.yaml", []),
+                                       ("die-hilbert5.yaml", ["path.order=4"]),
+                                       ("die-stl-hilbert.yaml", ["path.order=4", "motion.sample_mm=0.7"])])
+def test_plan_bit_for_bit(monkeypatch, name, sets) -> None:
+    """The whole plan (toolpath, time law, samples, frames) with every compiled stage and with none."""
+    from finplan.geometry import mesh
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.toolpaths import model
+    from finplan.trajectory import timing
+
+    r = load_recipe(ROOT / "recipes" / name, sets)
+    monkeypatch.setattr(mesh.MeshSurface, "PLANE_MIN_POINTS", 1)
+    fast = plan(r).trajectory
+    with monkeypatch.context() as m:
+        for mod in (mesh, model, timing, spin):
+            m.setattr(mod, "_fg", None)
+        ref = plan(r).trajectory
+    for f in ("t_s", "points_mm", "quats_wxyz", "feed_mm_s", "normals", "s_mm", "accel_mm_s2", "segment"):
+        assert _same(getattr(fast, f), getattr(ref, f)), f
+    assert fast.meta == ref.meta

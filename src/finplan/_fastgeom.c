@@ -1019,6 +1019,48 @@ done:
     return result;
 }
 
+/* law_positions(s, move, corner_s, move_s, out) -> None
+ * build._sample's time-law arc lengths of path arc lengths: out = min(move_s[k] + max(s - corner_s[k], 0),
+ * move_s[k + 1]) with k = move[p] (corner_s, move_s: (m + 1,), move in 0..m-1). */
+static PyObject *law_positions(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer sb, mb, cb, msb, ob;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*w*", &sb, &mb, &cb, &msb, &ob))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = sb.len / 8, m1 = cb.len / 8;
+    const int64_t *mv = (const int64_t *)mb.buf;
+    if (m1 < 2 || msb.len != cb.len || check_buf("law_positions", "move", &mb, n, 8)
+        || check_buf("law_positions", "out", &ob, n, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "law_positions: corner_s and move_s must be (m + 1,), m >= 1");
+        goto done;
+    }
+    for (Py_ssize_t p = 0; p < n; p++)
+        if (mv[p] < 0 || mv[p] > m1 - 2) {
+            PyErr_SetString(PyExc_ValueError, "law_positions: a move index lies outside the moves");
+            goto done;
+        }
+    {
+        const double *s = (const double *)sb.buf, *cs = (const double *)cb.buf, *ms = (const double *)msb.buf;
+        double *o = (double *)ob.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t p = 0; p < n; p++) {
+            const int64_t k = mv[p];
+            o[p] = np_min(ms[k] + np_max(s[p] - cs[k], 0.0), ms[k + 1]);
+        }
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&mb);
+    PyBuffer_Release(&cb);
+    PyBuffer_Release(&msb);
+    PyBuffer_Release(&ob);
+    return result;
+}
+
 /* speed_accel(t0, v0, a0, jerk, dur, duration, t, hint, v, a) -> None
  * PathTiming.speed_accel: t clipped to [0, duration], its segment (the hint where t0[i] <= t < t0[i + 1] or
  * i is the last, else the last segment starting at or before t), the time into it clipped to the
@@ -1108,6 +1150,7 @@ static PyMethodDef methods[] = {
      "assemble_trapezoid(ta, tv, td, amax, v0, kept, t0, s0, vs, as, dd, move_t, move_s) -> kept segments"},
     {"segment_times_quad", segment_times_quad, METH_VARARGS,
      "segment_times_quad(s0, t0, v0, a0, jerk, dur, length, tiny, s, t, seg) -> -1 or a query numpy must answer"},
+    {"law_positions", law_positions, METH_VARARGS, "law_positions(s, move, corner_s, move_s, out) -> None"},
     {"speed_accel", speed_accel, METH_VARARGS, "speed_accel(t0, v0, a0, jerk, dur, duration, t, hint, v, a) -> None"},
     {"plane_rays", plane_rays, METH_VARARGS, "plane_rays(c, e1, e2, centre, axis, diag, d, origins) -> 1 or 0"},
     {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},

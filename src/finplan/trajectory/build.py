@@ -279,6 +279,28 @@ def _dwell_shift(corner_t: FloatArray, dwell: FloatArray, tau: FloatArray) -> Fl
     return cum[j]
 
 
+def _law_positions(s: FloatArray, move: Any, corner_s: FloatArray, move_s: FloatArray) -> FloatArray:
+    """(n,) the time law's arc lengths [mm] of path arc lengths ``s`` (n,) in moves ``move`` (n,): the distance
+    from the move's start on the path (none before it) from the move's start on the time law's scale, at most
+    the move's end; corner_s, move_s (m + 1,) [mm].  Compiled where :mod:`finplan._fastgeom` is built (the
+    same bits)."""
+    fg = _fastgeom()
+    if fg is not None and len(corner_s) >= 2 and len(move_s) == len(corner_s):
+        out = np.empty(len(s))
+        fg.law_positions(np.ascontiguousarray(s, dtype=float), np.ascontiguousarray(move, dtype=np.int64),
+                         np.ascontiguousarray(corner_s, dtype=float), np.ascontiguousarray(move_s, dtype=float), out)
+        return out
+    ds = np.clip(s - corner_s[move], 0.0, None)
+    return np.minimum(move_s[move] + ds, move_s[move + 1])
+
+
+def _fastgeom() -> Any:
+    """The compiled module as the time law sees it (:data:`finplan.trajectory.timing._fg`, None without it)."""
+    from . import timing
+
+    return timing._fg
+
+
 def _sample(toolpath: "Toolpath", motion: "MotionSpec", timing: PathTiming, dwell: FloatArray) -> dict[str, Any]:
     """The samples of the moves: times on the time law (plus the turns' dwell), arc length, points, speed.
 
@@ -334,8 +356,7 @@ def _sample(toolpath: "Toolpath", motion: "MotionSpec", timing: PathTiming, dwel
             s = toolpath.s_mm
         move, brk = _moves_of_samples(toolpath, s, corner_s)
         # the time law's arc length from the move's start: a corner is at its move's start exactly
-        ds = np.clip(s - corner_s[move], 0.0, None)
-        t, seg = timing.segment_times(np.minimum(timing.move_s_mm[move] + ds, timing.move_s_mm[move + 1]))
+        t, seg = timing.segment_times(_law_positions(s, move, corner_s, timing.move_s_mm))
     brk = np.asarray(brk, dtype=np.intp).copy()
     brk[-1] = len(t) - 1
     # a corner is reached at its move's start time exactly (there a stop has speed 0.0 exactly)

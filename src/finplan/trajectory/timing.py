@@ -788,6 +788,21 @@ def _blend(h: FloatArray, v_max: Any, a_max: float, j_max: float | None, jerk: b
                           v[:-1], phases)
 
 
+#: moves from which the compiled trapezoid phases run in two halves on two threads
+THREAD_MIN_MOVES = 50_000
+
+
+def _move_halves(m: int) -> list[tuple[int, int]]:
+    """[(0, m)], or the two halves of the moves where there are many and
+    :func:`finplan.sim.pages.helper_cpus` allows a helper thread."""
+    if m >= THREAD_MIN_MOVES:
+        from ..sim.pages import helper_cpus
+
+        if helper_cpus() >= 2:
+            return [(0, m // 2), (m // 2, m)]
+    return [(0, m)]
+
+
 def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v: FloatArray) -> PathTiming | None:
     """:func:`_blend` for the trapezoid by the compiled passes of :mod:`finplan._fastgeom`: the sweeps as the
     sequential recurrence that :func:`_sweep` is the fixed point of, the phases and the assembly of
@@ -803,9 +818,19 @@ def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v: FloatA
     v = back[::-1].copy()
     vm2 = np.ascontiguousarray(v_max ** 2, dtype=float) if np.ndim(v_max) else np.array([v_max ** 2])
     ta, tv, td = np.empty(m), np.empty(m), np.empty(m)
-    bad, kept = _fg.trapezoid_phases(h, vm, vm2, float(a_max), TOL.speed_change_rel, v, ta, tv, td)
-    if bad >= 0 or kept == 0:
+    from .spin import _on_threads
+
+    def phases(part: tuple[int, int]) -> tuple[int, int]:
+        a, b = part
+        sl = slice(None) if len(vm) == 1 else slice(a, b)
+        sl2 = slice(None) if len(vm2) == 1 else slice(a, b)
+        return _fg.trapezoid_phases(h[a:b], vm[sl], vm2[sl2], float(a_max), TOL.speed_change_rel, v[a:b + 1],
+                                    ta[a:b], tv[a:b], td[a:b])
+
+    res = _on_threads(phases, _move_halves(m))
+    if any(bad >= 0 for bad, _ in res) or sum(k for _, k in res) == 0:
         return None  # numpy names the refused move (or keeps the first segment of a path that never moves)
+    kept = sum(k for _, k in res)
     v0 = v[:-1].copy()
     t0, s0, vs, as_, dd = (np.empty(kept) for _ in range(5))
     move_t, move_s = np.empty(m + 1), np.empty(m + 1)
