@@ -387,3 +387,37 @@ def test_plan_bit_for_bit(monkeypatch, name, sets) -> None:
     for f in ("t_s", "points_mm", "quats_wxyz", "feed_mm_s", "normals", "s_mm", "accel_mm_s2", "segment"):
         assert _same(getattr(fast, f), getattr(ref, f)), f
     assert fast.meta == ref.meta
+
+
+def test_chart_turns_bit_for_bit() -> None:
+    """The compiled chart look against model._turns_over, with turns at the corner angle to the last bits."""
+    from finplan import _fastgeom
+    from finplan.tolerances import TINY, TOL
+    from finplan.toolpaths import model
+
+    rng = np.random.default_rng(4)
+    k = 20000
+    lim = float(model.CORNER_RAD)
+    turn = rng.choice([0.0, lim, np.pi / 2, -np.pi / 2, -lim], k - 1) + rng.normal(0, 1e-13, k - 1) \
+        * rng.choice([0.0, 1.0], k - 1)
+    heading = np.cumsum(turn)
+    step = rng.uniform(0.1, 2.0, k - 1)
+    c = np.zeros((k, 2))
+    c[1:, 0] = np.cumsum(step * np.cos(heading))
+    c[1:, 1] = np.cumsum(step * np.sin(heading))
+    seg = np.diff(c, axis=0)
+    ref = model._turns_over(seg, model.row_norm(seg), model.CORNER_RAD)
+    cos = np.empty(k - 2)
+    code = np.empty(k - 2, dtype=np.uint8)
+    repeated, all_one = _fastgeom.chart_turns(c, math.cos(model.CORNER_RAD), TOL.turn_cos, TINY, TOL.length_mm,
+                                              3.0, TOL.round_slack, cos, code)
+    assert (repeated, all_one) == (0, 1)
+    near = np.flatnonzero(code == 2)
+    assert len(near) > 0  # the band was exercised
+    code[near] = np.arccos(cos[near]) > lim
+    assert np.array_equal(code.astype(bool), ref)
+    assert _fastgeom.chart_turns(c, math.cos(lim), TOL.turn_cos, TINY, TOL.length_mm, 1.0, TOL.round_slack,
+                                 cos, code)[1] == 0  # segments longer than the step: numpy subdivides
+    c[7] = c[6]
+    assert _fastgeom.chart_turns(c, math.cos(lim), TOL.turn_cos, TINY, TOL.length_mm, 3.0, TOL.round_slack,
+                                 cos, code)[0] == 1  # a repeated vertex: numpy drops it

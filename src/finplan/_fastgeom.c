@@ -464,6 +464,60 @@ done:
 
 /* --- toolpaths ------------------------------------------------------------------------------------ */
 
+/* chart_turns(c, thr, band, tiny, length_tol, step, slack, cos, code) -> (repeated, all_one)
+ * model.polyline_toolpath's look at the chart polyline c (k, 2): segment lengths sqrt(x^2 + y^2) (repeated = 1
+ * where one is within length_tol: numpy drops those vertices first, and nothing else is written), the
+ * cosine between consecutive unit segments (u = d / max(|d|, tiny)), clipped to [-1, 1], into cos (k - 2),
+ * code 1 where it is below thr (a corner), 2 where it lies within band of thr (numpy's arccos decides),
+ * else 0; all_one: every segment's count of pieces max(1, ceil(|d| / step - slack)) is 1. */
+static PyObject *chart_turns(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer cb, cosb, codeb;
+    double thr, band, tiny, length_tol, step, slack;
+    if (!PyArg_ParseTuple(args, "y*ddddddw*w*", &cb, &thr, &band, &tiny, &length_tol, &step, &slack, &cosb, &codeb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t k = cb.len / 16;
+    if (k < 2 || check_buf("chart_turns", "cos", &cosb, k - 2, 8) || check_buf("chart_turns", "code", &codeb, k - 2, 1)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "chart_turns: needs two points");
+        goto done;
+    }
+    {
+        const double *c = (const double *)cb.buf;
+        double *co = (double *)cosb.buf;
+        uint8_t *cd = (uint8_t *)codeb.buf;
+        int repeated = 0, all_one = 1;
+        Py_BEGIN_ALLOW_THREADS
+        double pux = 0.0, puy = 0.0;
+        for (Py_ssize_t i = 0; i + 1 < k; i++) {
+            const double sx = c[2 * i + 2] - c[2 * i], sy = c[2 * i + 3] - c[2 * i + 1];
+            const double ln = sqrt(sx * sx + sy * sy);
+            if (!(ln > length_tol)) {
+                repeated = 1;
+                break;
+            }
+            if (np_max(1.0, ceil(ln / step - slack)) != 1.0)
+                all_one = 0;
+            const double l = np_max(ln, tiny);
+            const double ux = sx / l, uy = sy / l;
+            if (i) {
+                const double cs = np_min(np_max(pux * ux + puy * uy, -1.0), 1.0);
+                co[i - 1] = cs;
+                cd[i - 1] = fabs(cs - thr) < band ? 2 : (cs < thr ? 1 : 0);
+            }
+            pux = ux;
+            puy = uy;
+        }
+        Py_END_ALLOW_THREADS
+        result = Py_BuildValue("ii", repeated, all_one);
+    }
+done:
+    PyBuffer_Release(&cb);
+    PyBuffer_Release(&cosb);
+    PyBuffer_Release(&codeb);
+    return result;
+}
+
 /* polyline_measure(pts, inner, tiny, s, cos) -> None
  * model.polyline_toolpath's arc length and corner cosines: s[i] the running sum of the chord lengths
  * sqrt((x^2 + y^2) + z^2) (numpy's cumsum, in order), and at each inner break b the cosine between chords
@@ -1140,6 +1194,8 @@ static PyMethodDef methods[] = {
     {"frames_quats", frames_quats, METH_VARARGS,
      "frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> the chunk's flip parity (0 or 1)"},
     {"corner_tail", corner_tail, METH_VARARGS, "corner_tail(q, q_in, corners, d) -> None"},
+    {"chart_turns", chart_turns, METH_VARARGS,
+     "chart_turns(c, thr, band, tiny, length_tol, step, slack, cos, code) -> (repeated, all_one)"},
     {"polyline_measure", polyline_measure, METH_VARARGS, "polyline_measure(pts, inner, tiny, s, cos) -> None"},
     {"mesh_hits", mesh_hits, METH_VARARGS,
      "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},

@@ -144,6 +144,43 @@ def polyline_toolpath(chart: "Chart", chart_pts: FloatArray, path: "PathSpec", p
     path : the recipe's path section (``chord_tol_mm``, ``max_spacing_mm``).
     """
     c = np.array(chart_pts, dtype=float)  # a copy: ``locate`` keeps it
+    fast = _chart_fast(chart, c, path) if _fg is not None and c.ndim == 2 and c.shape[1] == 2 else None
+    if fast is not None:  # a fine grid (every segment one piece), no repeated vertex: the compiled look
+        corner_v, probe, spacing = fast
+        start = np.arange(len(c), dtype=np.int64)
+        dense = c
+    else:
+        corner_v, probe, spacing, start, dense = _chart_numpy(chart, c, path, pattern)
+    sample = chart.sample(dense)
+    pts, nrm = sample.points_mm, sample.normals
+    breaks = start[corner_v]
+    corner = np.zeros(max(len(breaks) - 2, 0))
+    if _fg is not None and pts.dtype == np.float64 and pts.flags.c_contiguous and pts.ndim == 2 and pts.shape[1] == 3:
+        # the arc length and the corners' cosines in one compiled pass (the same sums and bits)
+        s = np.empty(len(pts))
+        cos = np.empty(len(corner))
+        _fg.polyline_measure(pts, np.ascontiguousarray(breaks[1:-1], dtype=np.int64), TINY, s, cos)
+        corner = np.arccos(cos)
+    else:
+        s, corner = _measure_numpy(pts, breaks, corner)
+
+    def locate(s_query: FloatArray) -> tuple[FloatArray, FloatArray]:
+        q = np.asarray(s_query, float)
+        ca = np.interp(q, s, dense[:, 0])
+        cb = np.interp(q, s, dense[:, 1])
+        out = chart.sample(np.column_stack([ca, cb]))
+        return out.points_mm, out.normals
+
+    info = {"chart": chart.kind, "chart_box_mm": [list(chart.box[0]), list(chart.box[1])],
+            "chord_tol_mm": path.chord_tol_mm, "max_spacing_mm": spacing,
+            "surface_stretch": probe.stretch, "surface_curvature_per_mm": probe.curvature_per_mm}
+    info.update(meta or {})
+    return Toolpath(pts, nrm, s, breaks.astype(np.int64), corner, pattern, locate, None, info)
+
+
+def _chart_numpy(chart: "Chart", c: FloatArray, path: "PathSpec", pattern: str) -> tuple[Any, ...]:
+    """The chart polyline's corners (vertex indices), the chart's probe, the spacing [mm], each vertex's index
+    in the subdivided list and the subdivided chart points (c: (k, 2) [mm]; repeated vertices dropped)."""
     seg = np.diff(c, axis=0)
     seg_len = row_norm(seg)
     keep = seg_len > TOL.length_mm
@@ -177,31 +214,28 @@ def polyline_toolpath(chart: "Chart", chart_pts: FloatArray, path: "PathSpec", p
         dense = np.empty((total, 2))
         dense[:-1] = c[seg_of] + frac[:, None] * seg[seg_of]
         dense[-1] = c[-1]
-    sample = chart.sample(dense)
-    pts, nrm = sample.points_mm, sample.normals
-    breaks = start[corner_v]
-    corner = np.zeros(max(len(breaks) - 2, 0))
-    if _fg is not None and pts.dtype == np.float64 and pts.flags.c_contiguous and pts.ndim == 2 and pts.shape[1] == 3:
-        # the arc length and the corners' cosines in one compiled pass (the same sums and bits)
-        s = np.empty(len(pts))
-        cos = np.empty(len(corner))
-        _fg.polyline_measure(pts, np.ascontiguousarray(breaks[1:-1], dtype=np.int64), TINY, s, cos)
-        corner = np.arccos(cos)
-    else:
-        s, corner = _measure_numpy(pts, breaks, corner)
+    return corner_v, probe, spacing, start, dense
 
-    def locate(s_query: FloatArray) -> tuple[FloatArray, FloatArray]:
-        q = np.asarray(s_query, float)
-        ca = np.interp(q, s, dense[:, 0])
-        cb = np.interp(q, s, dense[:, 1])
-        out = chart.sample(np.column_stack([ca, cb]))
-        return out.points_mm, out.normals
 
-    info = {"chart": chart.kind, "chart_box_mm": [list(chart.box[0]), list(chart.box[1])],
-            "chord_tol_mm": path.chord_tol_mm, "max_spacing_mm": spacing,
-            "surface_stretch": probe.stretch, "surface_curvature_per_mm": probe.curvature_per_mm}
-    info.update(meta or {})
-    return Toolpath(pts, nrm, s, breaks.astype(np.int64), corner, pattern, locate, None, info)
+def _chart_fast(chart: "Chart", c: FloatArray, path: "PathSpec") -> tuple[Any, ...] | None:
+    """:func:`_chart_numpy`'s corners, probe and spacing by the compiled ``chart_turns`` (the same sums, the
+    arc cosine of the cosines near the corner angle numpy's) where no vertex repeats and every segment is one
+    piece; None otherwise (then the numpy code runs)."""
+    if len(c) < 3:
+        return None
+    probe = chart.probe()
+    spacing = path.max_spacing_mm if path.max_spacing_mm is not None else default_spacing_mm(path)
+    step = probe.max_chart_step_mm(path.chord_tol_mm, spacing)
+    cos = np.empty(len(c) - 2)
+    code = np.empty(len(c) - 2, dtype=np.uint8)
+    repeated, all_one = _fg.chart_turns(np.ascontiguousarray(c), math.cos(CORNER_RAD), TOL.turn_cos, TINY,
+                                        TOL.length_mm, step, TOL.round_slack, cos, code)
+    if repeated or not all_one or not float(len(c)) <= MAX_POINTS:
+        return None
+    near = np.flatnonzero(code == 2)
+    code[near] = np.arccos(cos[near]) > CORNER_RAD
+    corner_v = np.r_[0, np.flatnonzero(code) + 1, len(c) - 1]
+    return corner_v, probe, spacing
 
 
 def _measure_numpy(pts: FloatArray, breaks: IntArray, corner: FloatArray) -> tuple[FloatArray, FloatArray]:
