@@ -11,7 +11,10 @@
   reshape(nb, m).mean(axis=1)'s, bit for bit;
 - a lean run (the five rows only the trace needs kept at the trace's rate) keeps every other row, those
   five rows' trace samples, and makes their full-rate rows again on demand, all the bits of a full run; a
-  lean run that diverges raises a full run's error; a prefault of part of the rows changes no value.
+  lean run that diverges raises a full run's error; a prefault of part of the rows changes no value;
+- the loop's input maker (kernel.gen_chunk), compiled alone with its stated flags, makes the inputs it
+  makes inside the loop, bit for bit (numba used to give it the loop's flags only when the loop compiled it
+  first, so a run's bits hung on which was compiled first after the cache was emptied).
 """
 
 from __future__ import annotations
@@ -101,20 +104,25 @@ def test_lean_run_keeps_the_trace_rows_and_makes_the_full_rows_again(key, stride
 
     from finplan.planning import plan
     from finplan.recipe import load_recipe
-    from finplan.sim.cell import LEAN_FIELDS, LeanCellRun, run_cell
+    from finplan.sim.cell import LEAN_FIELDS, RING_FIELDS, LeanCellRun, run_cell
 
     r = load_recipe(FP.ROOT / "recipes" / key)
     traj = plan(r).trajectory
     full = run_cell(traj, r.process, 5, duration_s=1.3)
     lean = run_cell(traj, r.process, 5, duration_s=1.3, out_stride=stride)
     assert isinstance(lean, LeanCellRun) and not isinstance(full, LeanCellRun)
-    for name in ("t_s", "force_n", "force_est_n", "force_cmd_n", "surface_err_mm", "xy_mm", "speed_mm_s", "dir_xy"):
+    for name in ("t_s", "force_n", "force_est_n", "force_cmd_n", "speed_mm_s", "dir_xy"):
         assert np.array_equal(getattr(lean, name), getattr(full, name)), name
     rows = lean.trace_rows(stride)
     assert lean.trace_rows(stride + 1) is None
-    for name in LEAN_FIELDS:
+    for name in LEAN_FIELDS + ("surface_err_mm",):
         assert np.array_equal(rows[name], getattr(full, name)[::stride]), name
-    for name in LEAN_FIELDS:  # asked for, the full-rate rows: the loop run again, the same bits
+    assert np.array_equal(rows["x_mm"], full.xy_mm[::stride, 0]) and np.array_equal(rows["y_mm"], full.xy_mm[::stride, 1])
+    idx = np.arange(3, len(full.t_s), 11)
+    for a, b in zip(lean.path_at(idx), (full.xy_mm[idx, :2], full.dir_xy[idx])):
+        assert np.array_equal(a, b) and a.flags.c_contiguous == b.flags.c_contiguous
+    assert "_xy_mm" not in lean.__dict__ or lean.__dict__["_xy_mm"] is None  # nothing made again so far
+    for name in LEAN_FIELDS + RING_FIELDS:  # asked for, the full-rate rows: the loop run again, the same bits
         assert np.array_equal(getattr(lean, name), getattr(full, name)), name
 
 
@@ -146,3 +154,33 @@ def test_prefault_of_part_of_the_rows_changes_no_value():
     with pages.Prefault(out, lens):
         pass
     assert not out.any()
+
+
+def test_input_maker_compiled_alone_gives_the_bits_it_gives_in_the_loop():
+    """gen_chunk states the flags numba gave it when gen_loop compiled it first: compiled alone (first, as a
+    test calling it directly after an emptied cache would), it makes the same inputs bit for bit."""
+    import numba
+    import numpy as np
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.sim import kernel as K
+    from finplan.sim.cell import loop_inputs
+
+    opts = {k: v for k, v in K.gen_chunk.targetoptions.items() if k not in ("cache", "nopython", "boundscheck")}
+    alone = numba.njit(**opts)(K._gen_chunk)
+    for name in ("sim-seed001-hybrid.yaml", "sim-seed002-admittance.yaml"):
+        r = load_recipe(FP.ROOT / "recipes" / name)
+        li = loop_inputs(plan(r).trajectory, r.process, 0, duration_s=0.8)
+        outs = []
+        for fn in (alone, K.gen_chunk):
+            gst = np.empty(K.N_GST)
+            K.gen_init(gst)
+            out = np.zeros((K.N_OUT, li.n))
+            ring = np.zeros((3, 2 * K.GEN_BLOCK))
+            gi = li.gi.copy()
+            for k in range(0, li.n, K.GEN_BLOCK):
+                fn(k, min(k + K.GEN_BLOCK, li.n), li.n, 1.0 / r.process.rate_hz, li.G, gi, li.tr_t, li.tr_v,
+                   li.tr_q, li.sines, gst, out, ring)
+            outs.append(out)
+        assert np.array_equal(outs[0], outs[1])

@@ -62,6 +62,10 @@ class CellRun:
     rate_hz: float
     info: dict[str, Any] = field(default_factory=dict)
 
+    def path_at(self, idx: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        """The planned point (m, 2) [mm] and travel direction (m, 2) of the steps ``idx`` (m,)."""
+        return self.xy_mm[idx, :2], self.dir_xy[idx]
+
 
 def _quat_axis(q: FloatArray) -> FloatArray:
     """Tool z axis in the world frame from (w, x, y, z) quaternions; (n, 4) -> (n, 3)."""
@@ -174,6 +178,7 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
     t *= dt  # the same values as np.arange(n) * dt, without the integer array
     G = np.zeros(K.N_G)
     gi = np.zeros(K.N_GI, dtype=np.int64)
+    gi[K.GI_OMASK] = -1  # every made input kept for the whole run (a lean run sets the ring's mask)
     tr_t = np.ascontiguousarray(traj.t_s, dtype=float)
     G[K.G_T0] = float(traj.t_s[0]) if traj.n else 0.0
     G[K.G_TLO], G[K.G_THI] = float(traj.t_s[0]), float(traj.t_s[-1])
@@ -351,6 +356,10 @@ def _diverged(process: ProcessSpec, resolved: dict[str, Any], P: np.ndarray, t_s
 
 #: CellRun's fields kept at the trace's rate only by a lean run (kernel.LEAN_ROWS, in that order)
 LEAN_FIELDS = ("force_meas_n", "z_cmd_mm", "z_mm", "drive", "notch_hz")
+#: CellRun's fields of the loop's made inputs that a lean run keeps in a ring only: the surface error (its
+#: trace column kept apart at the trace's rate) and the planned point (whose z nothing needs; x and y are
+#: kept whole, see :meth:`LeanCellRun.path_at`)
+RING_FIELDS = ("surface_err_mm", "xy_mm")
 
 
 def _lean_field(name: str) -> property:
@@ -371,29 +380,42 @@ def _lean_field(name: str) -> property:
 
 
 class LeanCellRun(CellRun):
-    """A :class:`CellRun` whose rows of :data:`LEAN_FIELDS` the loop kept only every ``stride``-th step
-    (``lean[name]``: those samples, ``row[::stride]``): what the trace needs, without the pages of five
-    full-rate rows.  Asked for, a full-rate row is made by running the same loop again (``rerun``: the
-    same inputs, the same bits) and kept."""
+    """A :class:`CellRun` of which the loop kept only what :func:`finplan.sim.engine.simulate` needs: the
+    rows of :data:`LEAN_FIELDS` and the surface error at every ``stride``-th step (``lean[name]``: those
+    samples, ``row[::stride]``), the planned z not at all, every other row at every step.  Asked for, a
+    full-rate row is made by running the same loop again (``rerun``: the same inputs, the same bits) and
+    kept; :meth:`path_at` gives the planned point and direction of chosen steps without it (from the
+    kept x and y rows ``path``)."""
 
-    def __init__(self, *fields: Any, stride: int, lean: dict[str, FloatArray], rerun: Any) -> None:
+    def __init__(self, *fields: Any, stride: int, lean: dict[str, FloatArray], rerun: Any,
+                 path: Any = None) -> None:
         super().__init__(*fields)
         object.__setattr__(self, "stride", int(stride))
         object.__setattr__(self, "lean", dict(lean))
         object.__setattr__(self, "_rerun", rerun)
+        object.__setattr__(self, "_path", path)  # (x row, y row) kept whole (None: xy_mm is whole)
 
     def full_rows(self) -> None:
-        """Make every row of :data:`LEAN_FIELDS` at the control rate (the loop run again, in full)."""
+        """Make every row of :data:`LEAN_FIELDS` and :data:`RING_FIELDS` at the control rate (the loop run
+        again, in full)."""
         full = self._rerun()
-        for name in LEAN_FIELDS:
+        for name in LEAN_FIELDS + RING_FIELDS:
             self.__dict__["_" + name] = getattr(full, name)
 
     def trace_rows(self, stride: int) -> "dict[str, FloatArray] | None":
-        """The rows of :data:`LEAN_FIELDS` at every ``stride``-th step, if this run kept them (else None)."""
+        """The lean rows at every ``stride``-th step, if this run kept them (else None)."""
         return self.lean if stride == self.stride else None
 
+    def path_at(self, idx: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        if self._path is None or self.__dict__.get("_xy_mm") is not None:
+            return super().path_at(idx)
+        xy = np.empty((len(idx), 2))  # the layout of xy_mm[idx, :2]
+        xy[:, 0] = self._path[0][idx]
+        xy[:, 1] = self._path[1][idx]
+        return xy, self.dir_xy[idx]
 
-for _name in LEAN_FIELDS:
+
+for _name in LEAN_FIELDS + RING_FIELDS:
     setattr(LeanCellRun, _name, _lean_field(_name))
 del _name
 
@@ -452,16 +474,19 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
 
 def _run_lean(traj: Any, process: ProcessSpec, seed: int, duration_s: float | None, python: bool,
               stride: int) -> LeanCellRun:
-    """:func:`run_cell` with the rows of :data:`LEAN_FIELDS` kept every ``stride``-th step only."""
+    """:func:`run_cell` keeping only what :func:`finplan.sim.engine.simulate` needs (:class:`LeanCellRun`)."""
     resolved = check_process(process)
     icfg, P = build_config(process, resolved)
     icfg[K.I_OUT_STRIDE] = stride
     status = np.full(2, -1, dtype=np.int64)
     li = loop_inputs(traj, process, seed, duration_s)
+    li.gi[K.GI_OMASK] = K.RING_MASK  # the planned z and the surface error in a ring
     n = li.n
     n_t = -(-n // stride)  # the steps 0, stride, 2 stride, ...
-    out = np.empty((K.N_OUT, n))  # the lean rows' pages past n_t are never touched
-    lens = [n_t if r in K.LEAN_ROWS else n for r in range(K.N_OUT)]
+    out = np.empty((K.N_OUT_RING, n))  # the pages past what a row keeps are never touched
+    keep = {r: n_t for r in K.LEAN_ROWS + (K.O_TERR,)}
+    keep.update({r: K.RING_MASK + 1 for r in K.RING_ROWS})
+    lens = [min(n, keep.get(r, n)) for r in range(K.N_OUT_RING)]
     gloop = K.gen_loop_py if python else K.gen_loop
     none = np.zeros(1)
     with Prefault(out, lens):
@@ -472,20 +497,21 @@ def _run_lean(traj: Any, process: ProcessSpec, seed: int, duration_s: float | No
         raise _diverged(process, resolved, P, li.t_s, out, int(status[0]))  # pragma: no cover - raised above
     dir_xy = out[K.O_DIRX:K.O_DIRY + 1].T
     first = int(li.gi[K.GI_FIRST_MOVE])
-    if first > 0:
+    if first > 0:  # the steps before the first move take its direction (cell_inputs' hold)
         dir_xy[:first] = dir_xy[first]
     info = {"gains": resolved["gains"], "actuator_params": resolved["actuator_params"],
             "max_force_n": resolved["max_force_n"], "k_hat_n_mm": float(P[K.P_K_HAT]),
             "m_hat_kg": float(P[K.P_M_HAT])}
     lean = {name: out[row, :n_t] for name, row in zip(LEAN_FIELDS, K.LEAN_ROWS)}
+    lean.update(x_mm=out[K.O_X, ::stride], y_mm=out[K.O_Y, ::stride], surface_err_mm=out[K.O_TERR, :n_t])
 
     def rerun() -> CellRun:
         return run_cell(traj, process, seed, duration_s, python=python)
 
     return LeanCellRun(li.t_s, out[K.O_FORCE], None, out[K.O_EST], li.f_cmd, None, None, None, None,
-                       out[K.O_ERR], out[K.O_X:K.O_ZP + 1].T, out[K.O_SPEED], dir_xy, float(process.rate_hz), info,
-                       stride=stride, lean=lean, rerun=rerun)
+                       None, None, out[K.O_SPEED], dir_xy, float(process.rate_hz), info,
+                       stride=stride, lean=lean, rerun=rerun, path=(out[K.O_X], out[K.O_Y]))
 
 
-__all__ = ["CellRun", "LeanCellRun", "LEAN_FIELDS", "run_cell", "check_process", "build_config", "cell_inputs", "loop_inputs", "LoopInputs",
+__all__ = ["CellRun", "LeanCellRun", "LEAN_FIELDS", "RING_FIELDS", "run_cell", "check_process", "build_config", "cell_inputs", "loop_inputs", "LoopInputs",
            "resolve_gains", "InputError"]

@@ -225,8 +225,9 @@ class _Stage:
 
 def _removal_stage(run: CellRun, trajectory: Any, fp: Any, rm: Any) -> tuple[RemovalMap, np.ndarray]:
     """The removal map over the path and the removal depth along it (:func:`simulate`'s removal figures)."""
-    samples = removal_samples(run.t_s, run.force_n, run.xy_mm, run.speed_mm_s, run.dir_xy, fp.diameter_mm,
-                              rm.spindle_rpm, step_mm=max(min(rm.map_cell_mm, fp.sigma_mm / 4.0), 0.02))
+    samples = removal_samples(run.t_s, run.force_n, None, run.speed_mm_s, None, fp.diameter_mm,
+                              rm.spindle_rpm, step_mm=max(min(rm.map_cell_mm, fp.sigma_mm / 4.0), 0.02),
+                              path_at=run.path_at)
     rmap = removal_map(samples, fp, rm.preston_mm2_n, rm.map_cell_mm)
     depth = removal_along_path(rmap, trajectory.points_mm, trajectory.s_mm, margin_mm=fp.radius_mm)
     return rmap, depth
@@ -251,9 +252,9 @@ def _force_and_patch(run: CellRun, trajectory: Any, process: ProcessSpec, fp: An
     if roughness:
         center = rm.patch_center_mm or _patch_center(trajectory)
         v_top = float(np.max(trajectory.feed_mm_s))  # at least the path speed of every step (interpolated)
-        psamples = removal_samples(t, f, run.xy_mm, run.speed_mm_s, run.dir_xy, fp.diameter_mm, rm.spindle_rpm,
+        psamples = removal_samples(t, f, None, run.speed_mm_s, None, fp.diameter_mm, rm.spindle_rpm,
                                    step_mm=max(min(fp.sigma_mm / 10.0, 0.1), rm.resolution_um / 1000.0),
-                                   max_dt_s=patch_sample_s(rm, fp.diameter_mm, v_top))
+                                   max_dt_s=patch_sample_s(rm, fp.diameter_mm, v_top), path_at=run.path_at)
         patch = process_patch(psamples, fp, rm, center, np.random.default_rng(s_patch))
         if rm.patch_center_mm is not None and patch.passes == 0:
             raise InputError(f"process.removal.patch_center_mm: the trajectory never passes over the roughness "
@@ -293,10 +294,11 @@ def make_trace(run: CellRun, trace_hz: float | None) -> dict[str, np.ndarray]:
     sl = slice(0, None, step)
     kept = run.trace_rows(step) if isinstance(run, LeanCellRun) else None
     if kept is None:  # a full-rate run: every row sampled here
-        kept = {name: getattr(run, name)[sl] for name in LEAN_FIELDS}
+        kept = {name: getattr(run, name)[sl] for name in LEAN_FIELDS + ("surface_err_mm",)}
+        kept.update(x_mm=run.xy_mm[sl, 0], y_mm=run.xy_mm[sl, 1])
     return {
         "t_s": run.t_s[sl], "force_n": run.force_n[sl], "force_cmd_n": run.force_cmd_n[sl],
         "force_est_n": run.force_est_n[sl], "z_cmd_mm": kept["z_cmd_mm"], "z_mm": kept["z_mm"],
         "force_meas_n": kept["force_meas_n"], "drive_n": kept["drive"], "notch_hz": kept["notch_hz"],
-        "surface_err_mm": run.surface_err_mm[sl], "x_mm": run.xy_mm[sl, 0], "y_mm": run.xy_mm[sl, 1],
+        "surface_err_mm": kept["surface_err_mm"], "x_mm": kept["x_mm"], "y_mm": kept["y_mm"],
     }

@@ -47,6 +47,13 @@ N_OUT = 14
 #: the rows written at the output stride icfg[I_OUT_STRIDE] (compacted at the start of their rows: the rest
 #: of those rows is never touched); every other row is written at every step
 LEAN_ROWS = (O_MEAS, O_ZCMD, O_Z, O_DRIVE, O_FC)
+#: with gi[GI_OMASK] = RING_MASK: the surface error at the output stride (compacted); out then has
+#: N_OUT_RING rows
+O_TERR = 14
+N_OUT_RING = 15
+#: the made inputs' rows kept in a ring with gi[GI_OMASK] = RING_MASK (what a run needs of them is the error
+#: in the trace; the planned z, nothing)
+RING_ROWS = (O_ZP, O_ERR)
 
 # --- the inputs made inside the loop (generating mode): G[...] float constants, gi[...] integers ------------
 (G_T0, G_TLO, G_THI, G_OFFSET, G_TAN_TILT, G_XC, G_WAVE_HALF, G_TWO_PI, G_LAM, G_PH0, G_PH1, G_TRACK_C,
@@ -55,7 +62,11 @@ N_G = 21
 #: gi[GI_NTRACK] sinusoids of tracking error (0: none), gi[GI_VIB] 1 with vibration, gi[GI_PAYLOAD] 0 none /
 #: 1 the weight / 2 the identified weight subtracted; gi[GI_FIRST_MOVE] out: first step that moves (-1: none)
 GI_NTRACK, GI_VIB, GI_PAYLOAD, GI_FIRST_MOVE = range(4)
-N_GI = 4
+#: gi[GI_OMASK]: the index mask of the rows RING_ROWS of ``out`` (-1: column k, the whole run kept;
+#: RING_MASK: column k & RING_MASK, a ring the loop reads the error back from, its trace samples copied to
+#: row O_TERR at the output stride)
+GI_OMASK = 4
+N_GI = 5
 
 #: signals checked for divergence, in the order they are reported
 DIVERGED_SIGNALS = ("force_n", "z_mm", "force_est_n", "drive")
@@ -76,7 +87,8 @@ interpolation."""
 
 
 
-# --- the inputs, made a block ahead of the force loop (gen_chunk, compiled without fastmath): the operations
+# --- the inputs, made a block ahead of the force loop (gen_chunk, compiled with the force loop's fastmath flags, as
+# numba always compiled it when gen_loop called it first; see the compile section): the operations
 # of finplan.sim.cell.cell_inputs, the numpy reference, except the sines of the waves, the drift, the tracking
 # error and the vibration, which are anchored or rotated (anchored_sin, gen_track, gen_vib) instead of one
 # libm call per step: within a few hundred ulp of the reference (tests/test_sim_loop_inputs.py).  Made in
@@ -340,13 +352,16 @@ def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
     is now made (k0 - 1 .. k1 - 2, and k1 - 1 at the end), the error's rate [mm/s] (numpy.gradient) to
     ring[2, k & RING_MASK] and the travel direction to out[O_DIRX, O_DIRY][k] (held through stops;
     gi[GI_FIRST_MOVE] the first step that moves).  The state (search index, anchors, rotations, the
-    vibration's sum, the held direction) is carried in ``gst`` (:func:`gen_init`).
+    vibration's sum, the held direction) is carried in ``gst`` (:func:`gen_init`).  The
+    planned z's and the surface error's are written at column k & gi[GI_OMASK] (k itself with -1, a
+    ring with RING_MASK).
     """
     t0 = G[G_T0]
     tlo = G[G_TLO]
     thi = G[G_THI]
     two_pi = G[G_TWO_PI]
     pay_mode = gi[GI_PAYLOAD]
+    om = gi[GI_OMASK]  # the planned z and the surface error: -1 column k; RING_MASK a ring
     j = int(gst[GS_J])
     for k in range(k0, k1):
         tt = k * dt + t0
@@ -363,9 +378,9 @@ def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
         y = gen_interp(tt, tr_t, tr_v, 1, j, gst[GS_SLOPE + 1])
         out[O_X, k] = x
         out[O_Y, k] = y
-        out[O_ZP, k] = gen_interp(tt, tr_t, tr_v, 2, j, gst[GS_SLOPE + 2])
+        out[O_ZP, k & om] = gen_interp(tt, tr_t, tr_v, 2, j, gst[GS_SLOPE + 2])
         out[O_SPEED, k] = gen_interp(tt, tr_t, tr_v, 3, j, gst[GS_SLOPE + 3])
-        out[O_ERR, k] = (G[G_OFFSET] + G[G_TAN_TILT] * (x - G[G_XC])
+        out[O_ERR, k & om] = (G[G_OFFSET] + G[G_TAN_TILT] * (x - G[G_XC])
                          + G[G_WAVE_HALF] * (anchored_sin(two_pi * x / G[G_LAM] + G[G_PH0], gst, GS_WAVE_X)
                                              + anchored_sin(two_pi * y / G[G_LAM] + G[G_PH1], gst, GS_WAVE_Y)))
         if pay_mode > 0:
@@ -377,7 +392,7 @@ def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
     if ntrack > 0:
         c = G[G_TRACK_C]
         for k in range(k0, k1):
-            out[O_ERR, k] = out[O_ERR, k] + gen_track(k, dt, sines, ntrack, gst) * c
+            out[O_ERR, k & om] = out[O_ERR, k & om] + gen_track(k, dt, sines, ntrack, gst) * c
     if gi[GI_VIB] == 1:
         gen_vib(k0, k1, dt, G, gst, ring)
     else:
@@ -392,7 +407,7 @@ def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
     for k in range(kr0, kr1):
         kp = k - 1 if k > 0 else 0
         kn = k + 1 if k + 1 < n else k
-        ring[2, k & RING_MASK] = gen_rate(k, n, out[O_ERR, kp], out[O_ERR, k], out[O_ERR, kn], dt)
+        ring[2, k & RING_MASK] = gen_rate(k, n, out[O_ERR, kp & om], out[O_ERR, k & om], out[O_ERR, kn & om], dt)
         ddx, ddy, moving = gen_dir(k, n, out[O_X, kp], out[O_Y, kp], out[O_X, k], out[O_Y, k],
                                    out[O_X, kn], out[O_Y, kn], null, tiny)
         if moving == 1:
@@ -410,6 +425,7 @@ def _loop(icfg, P, f_cmd, err_mm, errdot_mm_s, vib_n, noise_n, payload_n, out, s
     """Step the cell on inputs given as arrays (n,) per control step; see :func:`_gen_loop`."""
     G = np.zeros(N_G)
     gi = np.zeros(N_GI, dtype=np.int64)
+    gi[GI_OMASK] = -1
     empty = np.zeros((4, 1))
     return gen_loop(icfg, P, 0, G, gi, empty[0], empty, empty, np.zeros((2, 1)), f_cmd, err_mm, errdot_mm_s,
                     vib_n, noise_n, payload_n, out, status)
@@ -539,6 +555,8 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
     gen_init(gst)
     ring = np.zeros((3, 2 * GEN_BLOCK))
     gen_to = 0
+    om = gi[GI_OMASK]
+    ring_rows = gen == 1 and om != -1  # the made inputs in a ring: their trace samples copied out
 
     for k in range(n):
         if gen == 1:
@@ -548,7 +566,7 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
                     k_end = n
                 gen_chunk(gen_to, k_end, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring)
                 gen_to = k_end
-            err_k = out[O_ERR, k]
+            err_k = out[O_ERR, k & om]
             r = k & RING_MASK
             errdot_k = ring[2, r]
             vib_k = ring[0, r]
@@ -924,6 +942,8 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
             out[O_Z, out_k] = x
             out[O_DRIVE, out_k] = drive
             out[O_FC, out_k] = fs[_NOTCH + 9]
+            if ring_rows:
+                out[O_TERR, out_k] = err_k
             out_k += 1
         # 7. divergence, checked every 32 periods (NaN and inf persist); the caller finds the first bad step
         div_c -= 1
@@ -960,7 +980,7 @@ _PURE = {
 }
 
 
-#: the input makers, compiled without fastmath and inlined into gen_chunk (the numpy reference's operations,
+#: the input makers, inlined into gen_chunk and compiled with its flags (the numpy reference's operations,
 #: except the anchored and rotated sines)
 _GEN = {"gen_seek": gen_seek, "gen_interp": gen_interp, "gen_slope": gen_slope, "gen_init": gen_init,
         "sincos_small": sincos_small, "anchored_sin": anchored_sin, "gen_track": gen_track,
@@ -1009,8 +1029,12 @@ if HAVE_NUMBA:
     _jit_exact = _nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
     for _name, _fn in _GEN.items():
         globals()[_name] = _jit_exact(_fn)
-    # its own function (not inlined): its short loops compiled apart from the force loop's
-    gen_chunk = _nb.njit(cache=True, nogil=True, error_model="numpy")(_gen_chunk)
+    # its own function (not inlined): its short loops compiled apart from the force loop's.  With the force
+    # loop's fastmath flags, stated: numba compiles a function first called from gen_loop with gen_loop's
+    # flags (and caches that), so without them here the bits of every run depended on which of the two was
+    # compiled first after the cache was emptied (called from gen_loop first, as finplan always did: these
+    # flags; tests/test_perf_sim4.py checks both orders give the recorded bits)
+    gen_chunk = _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FLAGS["fastmath"])(_gen_chunk)
     gen_loop = _jit(_gen_loop)
     step_loop = _jit(_loop)
 else:  # pragma: no cover

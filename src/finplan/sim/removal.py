@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from typing import TYPE_CHECKING
 
@@ -78,10 +79,13 @@ def footprint_of(tool: "ToolSpec") -> Footprint:
 SAMPLE_MAX_S = 0.05
 
 
-def removal_samples(t_s: FloatArray, force_n: FloatArray, xy_mm: FloatArray, speed_mm_s: FloatArray,
-                    dir_xy: FloatArray, diameter_mm: float, spindle_rpm: float, step_mm: float,
-                    max_dt_s: float = SAMPLE_MAX_S) -> RemovalSamples:
-    """Group control steps so the tool moves at most ``step_mm`` per sample (and lasts at most ``max_dt_s``)."""
+def removal_samples(t_s: FloatArray, force_n: FloatArray, xy_mm: "FloatArray | None", speed_mm_s: FloatArray,
+                    dir_xy: "FloatArray | None", diameter_mm: float, spindle_rpm: float, step_mm: float,
+                    max_dt_s: float = SAMPLE_MAX_S, path_at: Any = None) -> RemovalSamples:
+    """Group control steps so the tool moves at most ``step_mm`` per sample (and lasts at most ``max_dt_s``).
+
+    ``path_at(idx) -> (xy (m, 2), dir (m, 2))``: the planned point and travel direction of chosen steps,
+    instead of the full-rate ``xy_mm`` and ``dir_xy`` (:meth:`finplan.sim.cell.CellRun.path_at`)."""
     n = len(t_s)
     dt = float(t_s[1] - t_s[0]) if n > 1 else 1.0
     vmax = float(np.max(speed_mm_s)) if n else 0.0
@@ -92,8 +96,11 @@ def removal_samples(t_s: FloatArray, force_n: FloatArray, xy_mm: FloatArray, spe
     f = _block_means(force_n, nb, m)
     v = _block_means(speed_mm_s, nb, m)
     mid = np.arange(nb) * m + m // 2
-    xy = xy_mm[mid, :2]
-    d = dir_xy[mid]
+    if path_at is not None:
+        xy, d = path_at(mid)
+    else:
+        xy = xy_mm[mid, :2]
+        d = dir_xy[mid]
     v_spin = math.pi * diameter_mm * spindle_rpm / 60.0
     v_rel = np.maximum(v, v_spin)
     return RemovalSamples(xy, f, v_rel, np.full(nb, m * dt), d, v)
