@@ -2,23 +2,36 @@
  *
  * An optional speed-up (setup.py builds it where a C compiler is found).  Each function does the
  * arithmetic of a numpy reference in the same order, operation for operation, so its results are the
- * same bits; the reference stays the fallback where this module was not built, and the tests compare
- * the two bit for bit (tests/test_perf_path4.py).  No function uses a transcendental function (those
- * stay numpy's: its arctan2 is not the C library's); square roots and divisions are IEEE's, correctly
- * rounded either way.  Build without FMA contraction (-ffp-contract=off) and without fast-math.
- * Every loop runs with the GIL released, so callers may run several at once on threads.
+ * same bits; the reference stays the fallback where this module was not built (or where a function
+ * hands a case back), and the tests compare the two bit for bit (tests/test_perf_path4.py).  The
+ * transcendental functions stay numpy's (its arctan2 and arccos are not the C library's); the one
+ * libm call is pow(x, 2.0), which timing._sq makes through numpy.float_power, called through a pointer
+ * so that the compiler cannot fold it into x * x; square roots and divisions are IEEE's.  Build without
+ * FMA contraction (-ffp-contract=off) and without fast-math.  Every loop runs with the GIL released, so
+ * callers may run parts of one array on two threads.
  *
- *   frames_transport  the travel frames of the samples and of the corners' arrivals in one sequence
- *                     (spin: minimal), and the parallel transport's (sin, cos) terms between neighbours;
- *                     reference: orientation._frame_columns, spin._incoming_directions and
- *                     spin._transport_angles_cols as spin.spin_frames calls them.
- *   frames_quats      the transported frames turned by their spin angles, as hemisphere-continuous
- *                     quaternions split into the samples' and the corners' arrivals; reference: the rest
- *                     of spin.spin_frames (orientation._shepperd with continuous=True).
- *   mesh_hits         hit points and oriented normals of rays on given triangles; reference:
- *                     geometry.mesh.MeshSurface._hits.
- *   embree_rays       ray origins moved and scaled into float32 embree's way; reference:
- *                     geometry.mesh._EmbreeScene.run.
+ *   frames_transport    spin: minimal's travel frames of the samples and of the corners' arrivals in one
+ *                       sequence, and the parallel transport's (sin, cos) terms between neighbours;
+ *                       reference: orientation._travel_columns, _frame_columns, spin._incoming_directions,
+ *                       spin._transport_angles_cols as spin.spin_frames calls them.
+ *   frames_quats_of     the same frames again, turned by their spin angles, as hemisphere-continuous
+ *                       quaternions split into the samples' and the corners' arrivals; reference: the rest
+ *                       of spin.spin_frames (orientation._shepperd with continuous=True).
+ *   corner_tail         the arrivals put in the hemisphere of the sample before, and their turns' cosines;
+ *                       reference: spin._corner_tail.
+ *   sweep_trapezoid, trapezoid_phases, assemble_trapezoid
+ *                       the trapezoid's blended corners; reference: timing._sweep, _trapezoid_phases_many,
+ *                       _assemble_cols as timing._blend calls them.
+ *   segment_times_quad, speed_accel, law_positions
+ *                       the samples on the time law; reference: PathTiming.segment_times, .speed_accel and
+ *                       build._sample's arc lengths.
+ *   chart_turns, polyline_measure
+ *                       a toolpath's chart corners and its arc length and corner cosines on the surface;
+ *                       reference: model._turns_over and the rest of model.polyline_toolpath.
+ *   plane_rays, mesh_hits, embree_rays
+ *                       a plane chart's rays, their hits on a mesh, and the float32 rays embree is given;
+ *                       reference: region.PlaneChart.to_3d with MeshSurface.project, MeshSurface._hits,
+ *                       mesh._EmbreeScene.run.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -246,14 +259,14 @@ static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
             PyErr_SetString(PyExc_ValueError, "frames_transport: bad sample range or corner start");
             goto done;
         }
-        if (check_buf("frames_transport", "frames", &frames, 9 * N, 8)
+        if ((frames.len && check_buf("frames_transport", "frames", &frames, 9 * N, 8))
             || check_buf("frames_transport", "num", &num, N > 0 ? N - 1 : 0, 8)
             || check_buf("frames_transport", "den", &den, N > 0 ? N - 1 : 0, 8))
             goto done;
-        double *fr = (double *)frames.buf, *nu = (double *)num.buf, *de = (double *)den.buf;
+        double *fr = frames.len ? (double *)frames.buf : NULL, *nu = (double *)num.buf, *de = (double *)den.buf;
         Py_ssize_t status = OK;
         Py_BEGIN_ALLOW_THREADS
-        double prev[9];
+        double prev[9], ring[2][9]; /* without a frames buffer: the frames in turn in two slots */
         const double *pf = NULL; /* the frame before the current one */
         Py_ssize_t j = j0;
         Py_ssize_t a = i0 + j0;
@@ -268,7 +281,7 @@ static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
         for (Py_ssize_t i = i0; i < i1 && status == OK; i++) {
             const int brk = j < in.k && in.corners[j] == i;
             for (int pass = 0; pass < 2 && status == OK; pass++) {
-                double *f = fr + 9 * a;
+                double *f = fr ? fr + 9 * a : ring[a & 1];
                 if (pass == 0) {
                     if (!brk)
                         continue;
@@ -334,86 +347,6 @@ static inline double shepperd_turned(const double *f, double cs, double sn, doub
     }
     q[0] = w; q[1] = x; q[2] = y; q[3] = z;
     return (w < 0 ? -1.0 : 1.0) / sqrt(((w * w + x * x) + y * y) + z * z);
-}
-
-/* frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> flips (0/1)
- * Augmented entries of samples i0 <= i < i1 (j0: corners before i0): Shepperd's quaternion of the frame
- * turned by (cs, sn), made continuous along the sequence from the chunk's first entry (flipped where the
- * unit rows of neighbours lie in opposite hemispheres, the flips counted from this chunk's start: the
- * returned parity, 1 when the rows after the chunk must be negated), the samples' rows into q (n, 4), the
- * corners' arrivals into q_in (k, 4). */
-static PyObject *frames_quats(PyObject *Py_UNUSED(self), PyObject *args) {
-    Py_buffer frames, cs, sn, corners, q, qin;
-    Py_ssize_t n, i0, i1, j0;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nnnnw*w*", &frames, &cs, &sn, &corners, &n, &i0, &i1, &j0, &q, &qin))
-        return NULL;
-    PyObject *result = NULL;
-    const Py_ssize_t k = corners.len / (Py_ssize_t)sizeof(int64_t);
-    const Py_ssize_t N = n + k;
-    const int64_t *cr = (const int64_t *)corners.buf;
-    if (check_buf("frames_quats", "frames", &frames, 9 * N, 8) || check_buf("frames_quats", "cs", &cs, N, 8)
-        || check_buf("frames_quats", "sn", &sn, N, 8) || check_buf("frames_quats", "q", &q, 4 * n, 8)
-        || check_buf("frames_quats", "q_in", &qin, 4 * k, 8))
-        goto done;
-    if (i0 < 0 || i1 < i0 || i1 > n || j0 < 0 || j0 > k || (j0 < k && cr[j0] < i0) || (j0 > 0 && cr[j0 - 1] >= i0)) {
-        PyErr_SetString(PyExc_ValueError, "frames_quats: bad sample range or corner start");
-        goto done;
-    }
-    {
-        const double *fr = (const double *)frames.buf, *c = (const double *)cs.buf, *s = (const double *)sn.buf;
-        double *qo = (double *)q.buf, *qi = (double *)qin.buf;
-        int parity = 0;
-        Py_BEGIN_ALLOW_THREADS
-        double pu[4];
-        int have_prev = 0;
-        Py_ssize_t a = i0 + j0, j = j0;
-        if (a > 0 && i0 < i1) { /* the unit row before the chunk, for its first flip */
-            double r[4];
-            const double sc = shepperd_turned(fr + 9 * (a - 1), c[a - 1], s[a - 1], r);
-            for (int t = 0; t < 4; t++)
-                pu[t] = r[t] * sc;
-            have_prev = 1;
-        }
-        for (Py_ssize_t i = i0; i < i1; i++) {
-            for (int pass = 0; pass < 2; pass++) {
-                double *out;
-                if (pass == 0) {
-                    if (!(j < k && cr[j] == i))
-                        continue;
-                    out = qi + 4 * j;
-                    j++;
-                } else {
-                    out = qo + 4 * i;
-                }
-                double r[4], u[4];
-                double sc = shepperd_turned(fr + 9 * a, c[a], s[a], r);
-                for (int t = 0; t < 4; t++)
-                    u[t] = r[t] * sc;
-                if (have_prev) {
-                    const double dot = ((u[0] * pu[0] + u[1] * pu[1]) + u[2] * pu[2]) + u[3] * pu[3];
-                    parity ^= dot < 0;
-                }
-                if (parity)
-                    sc = -sc;
-                for (int t = 0; t < 4; t++) {
-                    out[t] = r[t] * sc;
-                    pu[t] = u[t];
-                }
-                have_prev = 1;
-                a++;
-            }
-        }
-        Py_END_ALLOW_THREADS
-        result = PyLong_FromLong(parity);
-    }
-done:
-    PyBuffer_Release(&frames);
-    PyBuffer_Release(&cs);
-    PyBuffer_Release(&sn);
-    PyBuffer_Release(&corners);
-    PyBuffer_Release(&q);
-    PyBuffer_Release(&qin);
-    return result;
 }
 
 /* numpy's einsum("ij,ij->i") of two contiguous (k, 4) float64 rows: (p0 + p2) + (p1 + p3) */
@@ -568,6 +501,108 @@ done:
     PyBuffer_Release(&bb);
     PyBuffer_Release(&sb);
     PyBuffer_Release(&cb);
+    return result;
+}
+
+/* frames_quats_of(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, cs, sn, i0, i1, j0, q, q_in) -> flips
+ * Augmented entries of samples i0 <= i < i1 (j0: corners before i0): each frame computed again as
+ * frames_transport computed it, turned by (cs, sn) and made a quaternion by Shepperd's method, continuous
+ * along the sequence from the chunk's first entry (flipped where the unit rows of neighbours lie in opposite
+ * hemispheres; the returned parity is 1 when the rows after the chunk must be negated), the samples' rows
+ * into q (n, 4), the corners' arrivals into q_in (k, 4). */
+static PyObject *frames_quats_of(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer nrm, d0, d1, d2, pts, corners, rot, cs, sn, q, qin;
+    double angle_tol, length_tol;
+    Py_ssize_t i0, i1, j0;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*ddy*y*nnnw*w*", &nrm, &d0, &d1, &d2, &pts, &corners, &rot, &angle_tol,
+                          &length_tol, &cs, &sn, &i0, &i1, &j0, &q, &qin))
+        return NULL;
+    PyObject *result = NULL;
+    FrameIn in;
+    in.angle_tol = angle_tol;
+    in.length_tol = length_tol;
+    in.reverse_lim = -2.0;
+    if (parse_frame_in("frames_quats_of", &in, &nrm, &d0, &d1, &d2, &pts, &corners, &rot) < 0)
+        goto done;
+    {
+        const Py_ssize_t n = in.n, k = in.k, N = n + k;
+        const int64_t *cr = in.corners;
+        if (check_buf("frames_quats_of", "cs", &cs, N, 8) || check_buf("frames_quats_of", "sn", &sn, N, 8)
+            || check_buf("frames_quats_of", "q", &q, 4 * n, 8) || check_buf("frames_quats_of", "q_in", &qin, 4 * k, 8))
+            goto done;
+        if (i0 < 0 || i1 < i0 || i1 > n || j0 < 0 || j0 > k || (j0 < k && cr[j0] < i0) || (j0 > 0 && cr[j0 - 1] >= i0)) {
+            PyErr_SetString(PyExc_ValueError, "frames_quats_of: bad sample range or corner start");
+            goto done;
+        }
+        const double *c = (const double *)cs.buf, *s = (const double *)sn.buf;
+        double *qo = (double *)q.buf, *qi = (double *)qin.buf;
+        int parity = 0, failed = 0;
+        Py_BEGIN_ALLOW_THREADS
+        double pu[4], f[9], dv[3];
+        int have_prev = 0;
+        Py_ssize_t a = i0 + j0, j = j0;
+        if (a > 0 && i0 < i1) { /* the unit row before the chunk (sample i0 - 1's own frame), for its first flip */
+            const int brk = j0 > 0 && cr[j0 - 1] == i0 - 1;
+            double r[4];
+            failed |= dir_of(&in, i0 - 1, brk, dv) || frame_of(&in, in.nrm + 3 * (i0 - 1), dv[0], dv[1], dv[2], f);
+            const double sc = shepperd_turned(f, c[a - 1], s[a - 1], r);
+            for (int t = 0; t < 4; t++)
+                pu[t] = r[t] * sc;
+            have_prev = 1;
+        }
+        int prev_brk = j0 > 0 && cr[j0 - 1] == i0 - 1;
+        for (Py_ssize_t i = i0; i < i1 && !failed; i++) {
+            const int brk = j < k && cr[j] == i;
+            for (int pass = 0; pass < 2; pass++) {
+                double *out;
+                if (pass == 0) {
+                    if (!brk)
+                        continue;
+                    double dx, dy, dz;
+                    failed |= incoming(&in, i, prev_brk, &dx, &dy, &dz) || frame_of(&in, in.nrm + 3 * i, dx, dy, dz, f);
+                    out = qi + 4 * j;
+                    j++;
+                } else {
+                    failed |= dir_of(&in, i, brk, dv) || frame_of(&in, in.nrm + 3 * i, dv[0], dv[1], dv[2], f);
+                    out = qo + 4 * i;
+                }
+                double r[4], u[4];
+                double sc = shepperd_turned(f, c[a], s[a], r);
+                for (int t = 0; t < 4; t++)
+                    u[t] = r[t] * sc;
+                if (have_prev) {
+                    const double dot = ((u[0] * pu[0] + u[1] * pu[1]) + u[2] * pu[2]) + u[3] * pu[3];
+                    parity ^= dot < 0;
+                }
+                if (parity)
+                    sc = -sc;
+                for (int t = 0; t < 4; t++) {
+                    out[t] = r[t] * sc;
+                    pu[t] = u[t];
+                }
+                have_prev = 1;
+                a++;
+            }
+            prev_brk = brk;
+        }
+        Py_END_ALLOW_THREADS
+        if (failed) /* cannot happen after frames_transport accepted the same frames */
+            PyErr_SetString(PyExc_RuntimeError, "frames_quats_of: a frame frames_transport accepted failed");
+        else
+            result = PyLong_FromLong(parity);
+    }
+done:
+    PyBuffer_Release(&nrm);
+    PyBuffer_Release(&d0);
+    PyBuffer_Release(&d1);
+    PyBuffer_Release(&d2);
+    PyBuffer_Release(&pts);
+    PyBuffer_Release(&corners);
+    PyBuffer_Release(&rot);
+    PyBuffer_Release(&cs);
+    PyBuffer_Release(&sn);
+    PyBuffer_Release(&q);
+    PyBuffer_Release(&qin);
     return result;
 }
 
@@ -1191,8 +1226,8 @@ static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
      "                 frames, num, den) -> -1, or the augmented index where numpy must decide"},
-    {"frames_quats", frames_quats, METH_VARARGS,
-     "frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> the chunk's flip parity (0 or 1)"},
+    {"frames_quats_of", frames_quats_of, METH_VARARGS,
+     "frames_quats_of(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, cs, sn, i0, i1, j0, q, q_in) -> flips"},
     {"corner_tail", corner_tail, METH_VARARGS, "corner_tail(q, q_in, corners, d) -> None"},
     {"chart_turns", chart_turns, METH_VARARGS,
      "chart_turns(c, thr, band, tiny, length_tol, step, slack, cos, code) -> (repeated, all_one)"},

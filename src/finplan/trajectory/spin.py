@@ -338,19 +338,20 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
     else:
         rot = b""
     lim = -1.0 + math.sin(math.radians(SPIN_REF_MIN_DEG))
-    frames = np.empty((N, 9))
-    num = np.empty(N - 1)
-    den = np.empty(N - 1)
-    psi = np.empty(N)
+    # one array through the transport's sine terms, their angles, the running angle psi; one through the
+    # cosine terms and cos(psi); sin(psi): three (n + k,) arrays, and no (n + k, 9) frames kept in memory
+    num, den, sn = np.empty(N), np.empty(N), np.empty(N)
+    num[0], den[0] = 0.0, 1.0
     parts = _two_parts(n, c64)
+    none = bytearray()
 
     def transport(part: tuple[int, int, int, int]) -> int:
         i0, i1, j0, j1 = part
         st = _fg.frames_transport(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad, TOL.length_mm, lim, i0, i1, j0,
-                                  frames, num, den)
+                                  none, num[1:], den[1:])
         if st < 0:
-            a0, a1 = max(i0 + j0, 1), i1 + j1
-            np.arctan2(num[a0 - 1:a1 - 1], den[a0 - 1:a1 - 1], out=psi[a0:a1])
+            a0, a1 = i0 + j0, i1 + j1
+            np.arctan2(num[a0:a1], den[a0:a1], out=num[a0:a1])
         return st
 
     try:
@@ -358,21 +359,20 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
             return None
     except ValueError:  # corners not strictly inside and increasing: the numpy code's case
         return None
-    psi[0] = 0.0
-    np.cumsum(psi, out=psi)
-    cs = np.empty(N)
-    sn = np.empty(N)
+    num[0] = 0.0  # the reference's np.r_[0.0, angles]
+    psi = np.cumsum(num, out=num)
 
     def trig(part: tuple[int, int, int, int]) -> None:
         a0, a1 = part[0] + part[2], part[1] + part[3]
-        np.cos(psi[a0:a1], out=cs[a0:a1])
         np.sin(psi[a0:a1], out=sn[a0:a1])
+        np.cos(psi[a0:a1], out=den[a0:a1])
 
     _on_threads(trig, parts)
-    psi = num = den = None
+    cs = den
     q = np.empty((n, 4))
     q_in = np.empty((k, 4))
-    flips = _on_threads(lambda pt: _fg.frames_quats(frames, cs, sn, c64, n, pt[0], pt[1], pt[2], q, q_in), parts)
+    flips = _on_threads(lambda pt: _fg.frames_quats_of(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad, TOL.length_mm,
+                                                       cs, sn, pt[0], pt[1], pt[2], q, q_in), parts)
     parity = 0
     for (i0, i1, j0, j1), f in zip(parts, flips):
         if parity:  # an odd number of flips before this part: its rows turn over too
