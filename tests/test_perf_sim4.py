@@ -12,6 +12,8 @@
 - a lean run (the five rows only the trace needs kept at the trace's rate) keeps every other row, those
   five rows' trace samples, and makes their full-rate rows again on demand, all the bits of a full run; a
   lean run that diverges raises a full run's error; a prefault of part of the rows changes no value;
+- trace.csv formatted and written in chunks (each written while the next is formatted) is the trace's
+  bytes, whatever the chunks;
 - the loop's input maker (kernel.gen_chunk), compiled alone with its stated flags, makes the inputs it
   makes inside the loop, bit for bit (numba used to give it the loop's flags only when the loop compiled it
   first, so a run's bits hung on which was compiled first after the cache was emptied).
@@ -184,3 +186,37 @@ def test_input_maker_compiled_alone_gives_the_bits_it_gives_in_the_loop():
                    li.tr_q, li.sines, gst, out, ring)
             outs.append(out)
         assert np.array_equal(outs[0], outs[1])
+
+
+@pytest.mark.parametrize("n,chunk", [(0, 5), (1, 5), (5, 5), (6, 5), (40_000, 16384), (1000, 7)])
+def test_trace_chunks_join_to_the_trace_bytes(n, chunk):
+    import numpy as np
+
+    from finplan.sim import tracefmt
+
+    rng = np.random.default_rng(n)
+    cols = [rng.normal(size=n) * 10.0 ** rng.integers(-6, 8, n), np.round(rng.normal(size=n), 2),
+            np.repeat(rng.normal(size=(n + 9) // 10), 10)[:n], np.full(n, 0.5), rng.normal(size=n)[::-1]]
+    if n > 3:
+        cols[0][1] = np.nan
+        cols[1][2] = -0.0
+        cols[3][3] = 0.125  # a tie at nine digits: left to Python's %
+    want = bytes(tracefmt.format_columns(cols, 9, header="a,b,c,d,e\n"))
+    chunks = list(tracefmt.format_column_chunks(cols, 9, header="a,b,c,d,e\n", chunk_rows=chunk))
+    assert b"".join(bytes(c) for c in chunks) == want
+    assert len(chunks) == max(1, -(-n // chunk))
+
+
+def test_run_folder_trace_written_in_chunks_is_the_trace_bytes(tmp_path, monkeypatch):
+    from finplan.backends.base import RunOptions
+    from finplan.backends.sim import SimBackend, trace_csv_bytes
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.sim import tracefmt
+
+    monkeypatch.setattr(tracefmt, "CHUNK_ROWS", 777)  # many chunks
+    r = load_recipe(FP.ROOT / "recipes" / "sim-seed001-hybrid.yaml")
+    res = SimBackend().run(plan(r), RunOptions(out_dir=tmp_path, extra={"wall_time": False}))
+    written = (tmp_path / "trace.csv").read_bytes()
+    assert written == bytes(trace_csv_bytes(res.trace)) and written.count(b"\n") > 3 * 777
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json", "trace.csv"]

@@ -233,20 +233,30 @@ def trace_csv_bytes(trace: dict[str, Any]) -> "bytes | memoryview":
     return format_columns([trace[c] for c in cols], TRACE_PRECISION, header=",".join(cols) + "\n")
 
 
+def trace_csv_chunks(trace: dict[str, Any]) -> Any:
+    """:func:`trace_csv_bytes` as consecutive byte chunks (:func:`finplan.sim.tracefmt.format_column_chunks`):
+    joined, the same bytes."""
+    from ..sim.tracefmt import format_column_chunks
+
+    cols = list(trace)
+    return format_column_chunks([trace[c] for c in cols], TRACE_PRECISION, header=",".join(cols) + "\n")
+
+
 def write_run_files(result: RunResult, out_dir: str | Path) -> dict[str, Path]:
     """Write ``summary.json`` and ``trace.csv`` into ``out_dir`` atomically.
 
-    Everything is rendered in memory first; files are then renamed into place,
-    so a failure leaves no half-written file behind.
+    Each file is written to a temporary name and renamed into place once whole, so a failure leaves no
+    half-written file behind (``trace.csv`` first: a failure to make it leaves neither file).  ``trace.csv`` is formatted a chunk at a time, each chunk written (and its
+    disk write started) while the next is formatted (:func:`finplan.fileio.write_chunks`): the same bytes,
+    and the closing fsync finds most of them on disk.
     """
-    from ..fileio import write_bytes_atomic
+    from ..fileio import atomic_write, write_bytes_atomic, write_chunks
 
     out = Path(out_dir)
-    texts = {"summary.json": summary_json(result.summary).encode("utf-8"),
-             "trace.csv": trace_csv_bytes(result.trace)}
+    summary = summary_json(result.summary).encode("utf-8")
+    chunks = trace_csv_chunks(result.trace)
     out.mkdir(parents=True, exist_ok=True)
-    files: dict[str, Path] = {}
-    for name, data in texts.items():
-        write_bytes_atomic(out / name, data)  # type: ignore[arg-type]  # bytes or a memoryview of them
-        files[name] = out / name
-    return files
+    with atomic_write(out / "trace.csv", "wb") as fh:  # first: a failure of its formatting leaves nothing
+        write_chunks(fh, chunks)
+    write_bytes_atomic(out / "summary.json", summary)
+    return {"summary.json": out / "summary.json", "trace.csv": out / "trace.csv"}

@@ -15,13 +15,14 @@ Every byte equals ``numpy.savetxt(fmt="%.<p>g")``'s (tested against it).
 from __future__ import annotations
 
 import math
+from typing import Iterator
 
 import numpy as np
 
 from ..csvfmt import TIE_BAND
 from ..csvfmt import format_g_rows as _reference_rows
 
-__all__ = ["format_rows", "format_columns", "HAVE_NUMBA", "MAX_BYTES"]
+__all__ = ["format_rows", "format_columns", "format_column_chunks", "HAVE_NUMBA", "MAX_BYTES"]
 
 #: the most bytes one value takes: sign, up to 9 digits, '.', leading zeros of 1e-4, 'e-308' fit in 24
 MAX_BYTES = 24
@@ -375,6 +376,55 @@ def format_columns(columns: "list[np.ndarray]", precision: int = 9, header: str 
     if not ties:
         return body
     # the values left out, formatted by Python's % where they belong
+    parts = []
+    start = 0
+    for p, v in ties:
+        parts.append(body[start:p])
+        parts.append((f"%.{precision}g" % v).encode("ascii"))
+        start = p
+    parts.append(body[start:])
+    return b"".join(parts)
+
+
+#: rows per chunk of :func:`format_column_chunks` (about 0.4 MB of a 12-column trace)
+CHUNK_ROWS = 16384
+
+
+def format_column_chunks(columns: "list[np.ndarray]", precision: int = 9, header: str = "", delimiter: str = ",",
+                         newline: str = "\n", chunk_rows: int | None = None) -> "Iterator[bytes | memoryview]":
+    """:func:`format_columns`' bytes as consecutive chunks of ``chunk_rows`` rows (default :data:`CHUNK_ROWS`;
+    the header with the first):
+    joined, the same bytes.  Each chunk is formatted when the next one is asked for, into a buffer of its own
+    (a consumer may keep it), so that writing one overlaps the formatting of the next
+    (:func:`finplan.fileio.write_chunks`)."""
+    cols = [np.asarray(c, dtype=np.float64) for c in columns]
+    m = len(cols)
+    n = cols[0].shape[0] if m else 0
+    if any(c.ndim != 1 or c.shape[0] != n for c in cols):
+        raise ValueError("format_column_chunks: needs 1-D columns of one length")
+    step = max(1, int(CHUNK_ROWS if chunk_rows is None else chunk_rows))
+    if n <= step:
+        yield format_columns(cols, precision, header, delimiter, newline)
+        return
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        yield _format_chunk([c[a:b] for c in cols], precision, header if a == 0 else "", delimiter, newline)
+
+
+def _format_chunk(cols: "list[np.ndarray]", precision: int, header: str, delimiter: str,
+                  newline: str) -> "bytes | memoryview":
+    """One chunk of :func:`format_column_chunks`: :func:`format_columns` in this thread (no second half)."""
+    simple = len(delimiter) == 1 and len(newline) == 1 and delimiter.isascii() and newline.isascii()
+    if not (HAVE_NUMBA and simple and 1 <= precision <= 9):
+        return format_columns(cols, precision, header, delimiter, newline)
+    hb = header.encode("ascii")
+    n, m = cols[0].shape[0], len(cols)
+    out = np.empty(len(hb) + n * m * (MAX_BYTES + 1) + 32, dtype=np.uint8)
+    out[:len(hb)] = np.frombuffer(hb, dtype=np.uint8)
+    pos, ties = _format_range(cols, 0, n, (precision, ord(delimiter), ord(newline)), out, len(hb))
+    body = memoryview(out)[:pos]
+    if not ties:
+        return body
     parts = []
     start = 0
     for p, v in ties:
