@@ -801,13 +801,15 @@ static int bcast_of(const char *fn, const char *name, Py_buffer *b, Py_ssize_t r
     return check_buf(fn, name, b, rows, 8);
 }
 
-/* sweep_trapezoid(bound, h, amax, vmax, reach_rel, out) -> None
+/* sweep_trapezoid(bound, h, amax, vmax, reach_rel, out, reverse=False) -> None
  * The pass x[0] = bound[0], x[i + 1] = min(bound[i + 1], min(vmax_i, sqrt(pow(x[i], 2) + 2 amax h[i]) (1 - reach_rel)))
- * (timing._sweep with the trapezoid's _reach_many); vmax: one float64 or one per move. */
+ * (timing._sweep with the trapezoid's _reach_many); vmax: one float64 or one per move; reverse: the pass over
+ * the reversed arrays, its result reversed back (timing._blend's backward pass), in place if out is bound. */
 static PyObject *sweep_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
     Py_buffer bound, h, vmax, out;
     double amax, reach_rel;
-    if (!PyArg_ParseTuple(args, "y*y*dy*dw*", &bound, &h, &amax, &vmax, &reach_rel, &out))
+    int reverse = 0;
+    if (!PyArg_ParseTuple(args, "y*y*dy*dw*|p", &bound, &h, &amax, &vmax, &reach_rel, &out, &reverse))
         return NULL;
     PyObject *result = NULL;
     const Py_ssize_t m = h.len / 8;
@@ -820,10 +822,18 @@ static PyObject *sweep_trapezoid(PyObject *Py_UNUSED(self), PyObject *args) {
         double *x = (double *)out.buf;
         const double two_a = 2 * amax, keep = 1 - reach_rel;
         Py_BEGIN_ALLOW_THREADS
-        x[0] = bd[0];
-        for (Py_ssize_t i = 0; i < m; i++) {
-            const double r = np_min(vm.p[i * vm.step], sqrt(libm_pow(x[i], 2.0) + two_a * hh[i]) * keep);
-            x[i + 1] = np_min(bd[i + 1], r);
+        if (!reverse) {
+            x[0] = bd[0];
+            for (Py_ssize_t i = 0; i < m; i++) {
+                const double r = np_min(vm.p[i * vm.step], sqrt(libm_pow(x[i], 2.0) + two_a * hh[i]) * keep);
+                x[i + 1] = np_min(bd[i + 1], r);
+            }
+        } else { /* the same pass over the reversed arrays, written back in order (out may be bound) */
+            x[m] = bd[m];
+            for (Py_ssize_t i = m - 1; i >= 0; i--) {
+                const double r = np_min(vm.p[i * vm.step], sqrt(libm_pow(x[i + 1], 2.0) + two_a * hh[i]) * keep);
+                x[i] = np_min(bd[i], r);
+            }
         }
         Py_END_ALLOW_THREADS
         Py_INCREF(Py_None);
@@ -1234,7 +1244,7 @@ static PyMethodDef methods[] = {
     {"polyline_measure", polyline_measure, METH_VARARGS, "polyline_measure(pts, inner, tiny, s, cos) -> None"},
     {"mesh_hits", mesh_hits, METH_VARARGS,
      "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},
-    {"sweep_trapezoid", sweep_trapezoid, METH_VARARGS, "sweep_trapezoid(bound, h, amax, vmax, reach_rel, out) -> None"},
+    {"sweep_trapezoid", sweep_trapezoid, METH_VARARGS, "sweep_trapezoid(bound, h, amax, vmax, reach_rel, out, reverse=False) -> None"},
     {"trapezoid_phases", trapezoid_phases, METH_VARARGS,
      "trapezoid_phases(h, vmax, vmax2, amax, speed_change_rel, v, ta, tv, td) -> (bad, kept)"},
     {"assemble_trapezoid", assemble_trapezoid, METH_VARARGS,

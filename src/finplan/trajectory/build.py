@@ -231,6 +231,9 @@ def build_trajectory(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec
     for _ in range(MAX_TURN_ROUNDS):
         dwell = rotation_time_s(turn_used, w_max, al_max) if limited else np.zeros_like(turn_used)
         smp = _sample(toolpath, motion, timing, dwell)
+        duration_s = timing.duration_s
+        if not limited:  # one round: the time law's segments (several arrays a move) are not needed again
+            timing = None
         fr = frames_on(smp["pts"], smp["nrm"], smp["brk"], smp["s"])
         actual = fr.turn_rad if len(fr.turn_rad) == len(turn_used) else np.zeros_like(turn_used)
         over = (actual > turn_used) & ((turn_used > 0) | (actual > CORNER_TURN_MIN_RAD))
@@ -253,7 +256,7 @@ def build_trajectory(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec
     meta = {"pattern": toolpath.pattern, "profile": motion.profile, "corner": motion.corner,
             "feed_mm_s": float(feed_cap_mm_s(toolpath, motion)), "programmed_feed_mm_s": motion.feed_mm_s,
             "accel_mm_s2": motion.accel_mm_s2, "jerk_mm_s3": motion.jerk_mm_s3,
-            "moves": toolpath.n_moves, "duration_s": float(timing.duration_s + float(np.sum(dwell))),
+            "moves": toolpath.n_moves, "duration_s": float(duration_s + float(np.sum(dwell))),
             "length_mm": toolpath.length_mm, "tool": tool_meta(tool)}
     if limited:
         meta.update({"spin": "taught" if taught else spin, "max_ang_speed_deg_s": motion.max_ang_speed_deg_s,

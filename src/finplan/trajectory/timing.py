@@ -803,7 +803,7 @@ def _move_halves(m: int) -> list[tuple[int, int]]:
     return [(0, m)]
 
 
-def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v: FloatArray) -> PathTiming | None:
+def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v_in: FloatArray) -> PathTiming | None:
     """:func:`_blend` for the trapezoid by the compiled passes of :mod:`finplan._fastgeom`: the sweeps as the
     sequential recurrence that :func:`_sweep` is the fixed point of, the phases and the assembly of
     :func:`_trapezoid_phases_many` and :func:`_assemble_cols` row by row, the same bits.  None where numpy
@@ -811,11 +811,9 @@ def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v: FloatA
     h = np.ascontiguousarray(h, dtype=float)
     m = len(h)
     vm = np.ascontiguousarray(v_max, dtype=float) if np.ndim(v_max) else np.array([float(v_max)])
-    fwd = np.empty(m + 1)
-    _fg.sweep_trapezoid(np.ascontiguousarray(v, dtype=float), h, float(a_max), vm, TOL.reach_rel, fwd)
-    back = np.empty(m + 1)
-    _fg.sweep_trapezoid(fwd[::-1].copy(), h[::-1].copy(), float(a_max), vm[::-1].copy(), TOL.reach_rel, back)
-    v = back[::-1].copy()
+    v = np.empty(m + 1)
+    _fg.sweep_trapezoid(np.ascontiguousarray(v_in, dtype=float), h, float(a_max), vm, TOL.reach_rel, v)
+    _fg.sweep_trapezoid(v, h, float(a_max), vm, TOL.reach_rel, v, True)  # backward, in place
     vm2 = np.ascontiguousarray(v_max ** 2, dtype=float) if np.ndim(v_max) else np.array([v_max ** 2])
     ta, tv, td = np.empty(m), np.empty(m), np.empty(m)
     from .spin import _on_threads
@@ -831,7 +829,7 @@ def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v: FloatA
     if any(bad >= 0 for bad, _ in res) or sum(k for _, k in res) == 0:
         return None  # numpy names the refused move (or keeps the first segment of a path that never moves)
     kept = sum(k for _, k in res)
-    v0 = v[:-1].copy()
+    v0 = v[:-1]
     t0, s0, vs, as_, dd = (np.empty(kept) for _ in range(5))
     move_t, move_s = np.empty(m + 1), np.empty(m + 1)
     _fg.assemble_trapezoid(ta, tv, td, float(a_max), v0, kept, t0, s0, vs, as_, dd, move_t, move_s)
