@@ -12,6 +12,8 @@
 - a lean run (the five rows only the trace needs kept at the trace's rate) keeps every other row, those
   five rows' trace samples, and makes their full-rate rows again on demand, all the bits of a full run; a
   lean run that diverges raises a full run's error; a prefault of part of the rows changes no value;
+- the loop's force command made without np.where's mask, and the sensor noise drawn on a second thread,
+  are the old arrays (and rng.normal's numbers);
 - trace.csv formatted and written in chunks (each written while the next is formatted) is the trace's
   bytes, whatever the chunks;
 - the loop's input maker (kernel.gen_chunk), compiled alone with its stated flags, makes the inputs it
@@ -220,3 +222,30 @@ def test_run_folder_trace_written_in_chunks_is_the_trace_bytes(tmp_path, monkeyp
     written = (tmp_path / "trace.csv").read_bytes()
     assert written == bytes(trace_csv_bytes(res.trace)) and written.count(b"\n") > 3 * 777
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json", "trace.csv"]
+
+
+@pytest.mark.parametrize("step_s,force_n,start_n", [(0.0, 20.0, 2.0), (0.05, 20.0, 0.0), (0.0125, 7, 3), (99.0, 5.0, 1.0),
+                                                    (0.01, 1.5, 1.5)])
+def test_loop_inputs_force_command_and_threaded_noise_are_the_old_arrays(step_s, force_n, start_n, monkeypatch):
+    import numpy as np
+
+    from finplan.sim import cell
+    from finplan.sim.paths import straight_pass
+    from finplan.sim.spec import ProcessSpec, SensorSpec
+
+    p = ProcessSpec(force_n=force_n, force_start_n=start_n, step_s=step_s, rate_hz=4000,
+                    sensor=SensorSpec(noise_n=0.3))
+    traj = straight_pass(length_mm=10, feed_mm_s=10)
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "1")
+    one = cell.loop_inputs(traj, p, 9)
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
+    monkeypatch.setattr(cell, "NOISE_THREAD_STEPS", 0)  # the noise drawn on a second thread
+    two = cell.loop_inputs(traj, p, 9)
+    for a in (one, two):
+        t = np.arange(a.n) * (1.0 / p.rate_hz)
+        want = np.where(t >= p.step_s, p.force_n, p.force_start_n)
+        assert np.array_equal(a.t_s, t) and a.f_cmd.dtype == want.dtype and np.array_equal(a.f_cmd, want)
+    assert np.array_equal(one.noise, two.noise) and np.array_equal(one.G, two.G)
+    rng = np.random.default_rng(9)
+    rng.uniform(size=3 + 32)  # wave phases, the 32 draws kept aligned without tracking, vibration phase
+    assert np.array_equal(one.noise, rng.normal(0.0, 0.3, one.n))

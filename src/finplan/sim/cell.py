@@ -174,8 +174,6 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
     dur = duration_s if duration_s is not None else (process.duration_s if process.duration_s is not None
                                                    else traj.duration_s)
     n = max(int(round(dur * rate)), 2)
-    t = np.arange(n, dtype=float)
-    t *= dt  # the same values as np.arange(n) * dt, without the integer array
     G = np.zeros(K.N_G)
     gi = np.zeros(K.N_GI, dtype=np.int64)
     gi[K.GI_OMASK] = -1  # every made input kept for the whole run (a lean run sets the ring's mask)
@@ -207,7 +205,6 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
     else:
         rng.uniform(size=32)  # keep the stream aligned whatever the options
         sines = np.zeros((2, 1))
-    f_cmd = np.where(t >= process.step_s, process.force_n, process.force_start_n)
     vb = process.vibration
     if vb.amp_n > 0:
         gi[K.GI_VIB] = 1
@@ -216,8 +213,20 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
         G[K.G_VIB_PH] = rng.uniform(0, 2 * np.pi)
     else:
         rng.uniform()
-    # the same numbers as rng.normal(0.0, noise_n, n), drawn by a compiled loop (sim.noise)
-    noise = _noise.normal(rng, 0.0, process.sensor.noise_n, n) if process.sensor.noise_n > 0 else np.zeros(n)
+    # the same numbers as rng.normal(0.0, noise_n, n), drawn by a compiled loop (sim.noise), the last draws:
+    # on a helper thread (a long run, a second CPU) while this one makes the times and the force command
+    noise_n = process.sensor.noise_n
+    drawn = _NoiseDraw(rng, noise_n, n) if noise_n > 0 and n >= NOISE_THREAD_STEPS else None
+    t = np.arange(n, dtype=float)
+    t *= dt  # the same values as np.arange(n) * dt, without the integer array
+    # np.where(t >= step_s, force_n, force_start_n) without its mask: t increases, so the steps from the
+    # first at or after step_s on take force_n (the same values and dtype)
+    f_cmd = np.full(n, process.force_n, dtype=np.result_type(process.force_n, process.force_start_n))
+    f_cmd[:int(np.searchsorted(t, process.step_s, side="left"))] = process.force_start_n
+    if drawn is not None:
+        noise = drawn.result()
+    else:
+        noise = _noise.normal(rng, 0.0, noise_n, n) if noise_n > 0 else np.zeros(n)
     pl = process.payload
     tr_q = np.zeros((4, 1))
     if pl.mass_kg > 0:
@@ -228,6 +237,42 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
         gi[K.GI_PAYLOAD] = 2 if pl.compensate else 1
         G[K.G_PAYLOAD_C] = -pl.id_error_pct / 100.0
     return LoopInputs(n, t, f_cmd, noise, G, gi, tr_t, tr_v, tr_q, sines)
+
+
+#: control steps of a run from which its sensor noise is drawn on a helper thread (where a CPU is free for it)
+NOISE_THREAD_STEPS = 200_000
+
+
+class _NoiseDraw:
+    """``sim.noise.normal(rng, 0, std, n)`` on a thread of its own where a second CPU may be used (else here):
+    :meth:`result` the array (the same numbers; the generator is not touched meanwhile)."""
+
+    def __init__(self, rng: np.random.Generator, std: float, n: int) -> None:
+        from .pages import helper_cpus
+
+        self._args = (rng, 0.0, std, n)
+        self._out: Any = None
+        self._exc: BaseException | None = None
+        self._thread = None
+        if helper_cpus() >= 2:
+            import threading
+
+            self._thread = threading.Thread(target=self._run, name="finplan-noise", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self._out = _noise.normal(*self._args)
+        except BaseException as exc:  # raised by result()
+            self._exc = exc
+
+    def result(self) -> FloatArray:
+        if self._thread is None:
+            return _noise.normal(*self._args)
+        self._thread.join()
+        if self._exc is not None:
+            raise self._exc
+        return self._out
 
 
 def auto_substeps(process: ProcessSpec, kind: str, ap: dict[str, float], dt: float) -> int:
