@@ -421,3 +421,23 @@ def test_chart_turns_bit_for_bit() -> None:
     c[7] = c[6]
     assert _fastgeom.chart_turns(c, math.cos(lim), TOL.turn_cos, TINY, TOL.length_mm, 3.0, TOL.round_slack,
                                  cos, code)[0] == 1  # a repeated vertex: numpy drops it
+
+
+@pytest.mark.parametrize("sets", [["motion.max_ang_speed_deg_s=60", "motion.max_ang_accel_deg_s2=200"],
+                                  ["motion.max_ang_speed_deg_s=60", "tool.contact_angle_deg=10"]])
+def test_angular_limits_reuse_the_first_frames(monkeypatch, sets) -> None:
+    """With angular limits the frames of the path's own points are made once (for the caps) and reused for
+    its samples: the same trajectory as making them again."""
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.trajectory import build
+
+    r = load_recipe(STL_RECIPE, ["path.order=5", *sets])
+    fast = plan(r).trajectory
+    with monkeypatch.context() as m:
+        m.setattr(build, "_own_frames", lambda *a: None)
+        ref = plan(r).trajectory
+    for f in ("t_s", "points_mm", "quats_wxyz", "feed_mm_s", "normals", "s_mm", "accel_mm_s2", "segment"):
+        assert _same(getattr(fast, f), getattr(ref, f)), f
+    assert fast.meta == ref.meta
+    assert "corner_turns" in fast.meta

@@ -191,8 +191,7 @@ def build_trajectory(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec
     move_caps_mm_s : (m,) float or None - the caller's cruise cap of each move (a G-code
         program's own feeds, :mod:`finplan.toolpaths.program`) [mm/s].
     """
-    from .spin import (ANG_MARGIN, CORNER_TURN_MIN_RAD, interval_steps, move_speed_caps, path_accel_cap,
-                       rotation_time_s, spin_frames)
+    from .spin import CORNER_TURN_MIN_RAD, interval_steps, move_speed_caps, path_accel_cap, spin_frames
 
     spin = path.spin if path is not None else "minimal"
     spin_ref = path.spin_ref if path is not None else None
@@ -210,7 +209,7 @@ def build_trajectory(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec
         return spin_frames(pts, nrm, brk, spin, spin_ref, th, ph)
 
     limited = w_max is not None or al_max is not None
-    caps, accel, turn_plan = None, None, np.zeros(max(m - 1, 0))
+    caps, accel, turn_plan, fr0 = None, None, np.zeros(max(m - 1, 0)), None
     if limited:
         fr0 = frames_on(toolpath.points_mm, toolpath.normals, toolpath.breaks, toolpath.s_mm)
         steps0 = interval_steps(fr0)
@@ -223,9 +222,28 @@ def build_trajectory(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec
         mc = np.asarray(move_caps_mm_s, float)
         caps = mc if caps is None else np.minimum(caps, mc)
     stop_at = turn_plan > 0
+    resampled = motion.sample_hz is not None or motion.sample_mm is not None
+    return _build_rest(toolpath, tool, motion, spin, taught, limited, resampled, caps, accel, stop_at, turn_plan,
+                       w_max, al_max, frames_on, fr0)
+
+
+def _own_frames(fr0: Any, toolpath: "Toolpath", smp: dict[str, Any]) -> Any:
+    """The frames of the toolpath's own points (``fr0``, made for the angular limits) where the samples are
+    those points, breaks and arc lengths (frames_on would make them again, the same bits), else None."""
+    if fr0 is None or not (smp["pts"] is toolpath.points_mm and smp["nrm"] is toolpath.normals
+                           and smp["s"] is toolpath.s_mm and np.array_equal(smp["brk"], toolpath.breaks)):
+        return None
+    return fr0
+
+
+def _build_rest(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec", spin: str, taught: bool, limited: bool,
+                resampled: bool, caps: Any, accel: Any, stop_at: Any, turn_plan: FloatArray, w_max: Any, al_max: Any,
+                frames_on: Any, fr0: Any) -> Trajectory:
+    """:func:`build_trajectory` from the time law on."""
+    from .spin import ANG_MARGIN, CORNER_TURN_MIN_RAD, rotation_time_s
+
     timing = time_toolpath(toolpath, motion, speed_caps_mm_s=caps, accel_mm_s2=accel,
                            stop_at=stop_at if stop_at.any() else None)
-    resampled = motion.sample_hz is not None or motion.sample_mm is not None
     # a resampled path sees its corners' frames from other chords: plan the turns with a reserve
     turn_used = turn_plan * (1.0 + ANG_MARGIN) if resampled else turn_plan.copy()
     for _ in range(MAX_TURN_ROUNDS):
@@ -234,7 +252,9 @@ def build_trajectory(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec
         duration_s = timing.duration_s
         if not limited:  # one round: the time law's segments (several arrays a move) are not needed again
             timing = None
-        fr = frames_on(smp["pts"], smp["nrm"], smp["brk"], smp["s"])
+        fr = _own_frames(fr0, toolpath, smp)
+        if fr is None:
+            fr = frames_on(smp["pts"], smp["nrm"], smp["brk"], smp["s"])
         actual = fr.turn_rad if len(fr.turn_rad) == len(turn_used) else np.zeros_like(turn_used)
         over = (actual > turn_used) & ((turn_used > 0) | (actual > CORNER_TURN_MIN_RAD))
         if not limited or not over.any():
