@@ -9,9 +9,11 @@
   kept coming out, is scipy.fft.rfft2 / irfft2's bit for bit;
 - the compiled pairwise sum is numpy.add.reduce's and the removal samples' block means are
   reshape(nb, m).mean(axis=1)'s, bit for bit;
-- a lean run (the five rows only the trace needs kept at the trace's rate) keeps every other row, those
-  five rows' trace samples, and makes their full-rate rows again on demand, all the bits of a full run; a
-  lean run that diverges raises a full run's error; a prefault of part of the rows changes no value;
+- a lean run (the five rows only the trace needs kept at the trace's rate, the surface error and the
+  planned z in a ring) keeps every other row, those rows' trace samples, the planned points and directions
+  of chosen steps, and makes their full-rate rows again on demand, all the bits of a full run; a
+  lean run that diverges raises a full run's error; a lean result pickles; a prefault of part of the rows
+  changes no value;
 - the loop's force command made without np.where's mask, and the sensor noise drawn on a second thread,
   are the old arrays (and rng.normal's numbers);
 - trace.csv formatted and written in chunks (each written while the next is formatted) is the trace's
@@ -249,3 +251,20 @@ def test_loop_inputs_force_command_and_threaded_noise_are_the_old_arrays(step_s,
     rng = np.random.default_rng(9)
     rng.uniform(size=3 + 32)  # wave phases, the 32 draws kept aligned without tracking, vibration phase
     assert np.array_equal(one.noise, rng.normal(0.0, 0.3, one.n))
+
+
+def test_lean_run_result_pickles_and_makes_its_rows_after():
+    import pickle
+
+    import numpy as np
+
+    from finplan.backends.sim import SimBackend
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.sim.cell import LeanCellRun
+
+    res = SimBackend().run(plan(load_recipe(FP.ROOT / "recipes" / "sim-seed000-pidff.yaml")))
+    again = pickle.loads(pickle.dumps(res))
+    assert isinstance(again._sim.run, LeanCellRun)
+    assert np.array_equal(again._sim.run.z_mm, res._sim.run.z_mm)
+    assert again.summary == res.summary

@@ -517,6 +517,17 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
                    float(process.rate_hz), info)
 
 
+class _Rerun:
+    """The full run of a lean one's inputs (a plain object: a LeanCellRun pickles as a CellRun does)."""
+
+    def __init__(self, traj: Any, process: ProcessSpec, seed: int, duration_s: float | None, python: bool) -> None:
+        self.args = (traj, process, seed, duration_s)
+        self.python = python
+
+    def __call__(self) -> CellRun:
+        return run_cell(*self.args, python=self.python)
+
+
 def _run_lean(traj: Any, process: ProcessSpec, seed: int, duration_s: float | None, python: bool,
               stride: int) -> LeanCellRun:
     """:func:`run_cell` keeping only what :func:`finplan.sim.engine.simulate` needs (:class:`LeanCellRun`)."""
@@ -550,9 +561,7 @@ def _run_lean(traj: Any, process: ProcessSpec, seed: int, duration_s: float | No
     lean = {name: out[row, :n_t] for name, row in zip(LEAN_FIELDS, K.LEAN_ROWS)}
     lean.update(x_mm=out[K.O_X, ::stride], y_mm=out[K.O_Y, ::stride], surface_err_mm=out[K.O_TERR, :n_t])
 
-    def rerun() -> CellRun:
-        return run_cell(traj, process, seed, duration_s, python=python)
-
+    rerun = _Rerun(traj, process, seed, duration_s, python)
     return LeanCellRun(li.t_s, out[K.O_FORCE], None, out[K.O_EST], li.f_cmd, None, None, None, None,
                        None, None, out[K.O_SPEED], dir_xy, float(process.rate_hz), info,
                        stride=stride, lean=lean, rerun=rerun, path=(out[K.O_X], out[K.O_Y]))
