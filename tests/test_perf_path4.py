@@ -54,7 +54,9 @@ def _wavy_path(n: int, seed: int, corners_every: int = 7) -> tuple[np.ndarray, n
 
 @pytest.mark.parametrize("angles", [(0.0, 0.0), (0.3, 0.0), (0.0, -0.2), (math.radians(12), math.radians(5))])
 @pytest.mark.parametrize("threads", [False, True])
-def test_minimal_frames_bit_for_bit(monkeypatch, angles, threads) -> None:
+@pytest.mark.parametrize("keep", [True, False])
+def test_minimal_frames_bit_for_bit(monkeypatch, angles, threads, keep) -> None:
+    monkeypatch.setattr(spin, "KEEP_FRAMES", keep)  # the frames kept between the passes, or made again
     if threads:  # two halves (on a helper thread where allowed, else one after the other: the same bits)
         monkeypatch.setattr(spin, "THREAD_MIN_SAMPLES", 10)
         monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
@@ -63,9 +65,11 @@ def test_minimal_frames_bit_for_bit(monkeypatch, angles, threads) -> None:
     _assert_frames_equal(fast, ref)
 
 
-def test_minimal_frames_split_at_a_corner(monkeypatch) -> None:
+@pytest.mark.parametrize("keep", [True, False])
+def test_minimal_frames_split_at_a_corner(monkeypatch, keep) -> None:
     """The halves meet at a corner sample (its arrival in the first half's count, its frame in the second)."""
     monkeypatch.setattr(spin, "THREAD_MIN_SAMPLES", 10)
+    monkeypatch.setattr(spin, "KEEP_FRAMES", keep)
     monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
     for n in (400, 401, 402, 403):
         p, nrm, _ = _wavy_path(n, n)

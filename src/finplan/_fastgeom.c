@@ -14,9 +14,10 @@
  *                       sequence, and the parallel transport's (sin, cos) terms between neighbours;
  *                       reference: orientation._travel_columns, _frame_columns, spin._incoming_directions,
  *                       spin._transport_angles_cols as spin.spin_frames calls them.
- *   frames_quats_of     the same frames again, turned by their spin angles, as hemisphere-continuous
- *                       quaternions split into the samples' and the corners' arrivals; reference: the rest
- *                       of spin.spin_frames (orientation._shepperd with continuous=True).
+ *   frames_quats        those frames (kept by frames_transport), turned by their spin angles, as
+ *                       hemisphere-continuous quaternions split into the samples' and the corners' arrivals;
+ *                       reference: the rest of spin.spin_frames (orientation._shepperd, continuous=True).
+ *   frames_quats_of     the same, the frames made again instead of kept (less memory, more arithmetic).
  *   corner_tail         the arrivals put in the hemisphere of the sample before, and their turns' cosines;
  *                       reference: spin._corner_tail.
  *   sweep_trapezoid, trapezoid_phases, assemble_trapezoid
@@ -501,6 +502,86 @@ done:
     PyBuffer_Release(&bb);
     PyBuffer_Release(&sb);
     PyBuffer_Release(&cb);
+    return result;
+}
+
+/* frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> flips (0/1)
+ * Augmented entries of samples i0 <= i < i1 (j0: corners before i0): Shepperd's quaternion of the frame
+ * turned by (cs, sn), made continuous along the sequence from the chunk's first entry (flipped where the
+ * unit rows of neighbours lie in opposite hemispheres, the flips counted from this chunk's start: the
+ * returned parity, 1 when the rows after the chunk must be negated), the samples' rows into q (n, 4), the
+ * corners' arrivals into q_in (k, 4). */
+static PyObject *frames_quats(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer frames, cs, sn, corners, q, qin;
+    Py_ssize_t n, i0, i1, j0;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnnnw*w*", &frames, &cs, &sn, &corners, &n, &i0, &i1, &j0, &q, &qin))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t k = corners.len / (Py_ssize_t)sizeof(int64_t);
+    const Py_ssize_t N = n + k;
+    const int64_t *cr = (const int64_t *)corners.buf;
+    if (check_buf("frames_quats", "frames", &frames, 9 * N, 8) || check_buf("frames_quats", "cs", &cs, N, 8)
+        || check_buf("frames_quats", "sn", &sn, N, 8) || check_buf("frames_quats", "q", &q, 4 * n, 8)
+        || check_buf("frames_quats", "q_in", &qin, 4 * k, 8))
+        goto done;
+    if (i0 < 0 || i1 < i0 || i1 > n || j0 < 0 || j0 > k || (j0 < k && cr[j0] < i0) || (j0 > 0 && cr[j0 - 1] >= i0)) {
+        PyErr_SetString(PyExc_ValueError, "frames_quats: bad sample range or corner start");
+        goto done;
+    }
+    {
+        const double *fr = (const double *)frames.buf, *c = (const double *)cs.buf, *s = (const double *)sn.buf;
+        double *qo = (double *)q.buf, *qi = (double *)qin.buf;
+        int parity = 0;
+        Py_BEGIN_ALLOW_THREADS
+        double pu[4];
+        int have_prev = 0;
+        Py_ssize_t a = i0 + j0, j = j0;
+        if (a > 0 && i0 < i1) { /* the unit row before the chunk, for its first flip */
+            double r[4];
+            const double sc = shepperd_turned(fr + 9 * (a - 1), c[a - 1], s[a - 1], r);
+            for (int t = 0; t < 4; t++)
+                pu[t] = r[t] * sc;
+            have_prev = 1;
+        }
+        for (Py_ssize_t i = i0; i < i1; i++) {
+            for (int pass = 0; pass < 2; pass++) {
+                double *out;
+                if (pass == 0) {
+                    if (!(j < k && cr[j] == i))
+                        continue;
+                    out = qi + 4 * j;
+                    j++;
+                } else {
+                    out = qo + 4 * i;
+                }
+                double r[4], u[4];
+                double sc = shepperd_turned(fr + 9 * a, c[a], s[a], r);
+                for (int t = 0; t < 4; t++)
+                    u[t] = r[t] * sc;
+                if (have_prev) {
+                    const double dot = ((u[0] * pu[0] + u[1] * pu[1]) + u[2] * pu[2]) + u[3] * pu[3];
+                    parity ^= dot < 0;
+                }
+                if (parity)
+                    sc = -sc;
+                for (int t = 0; t < 4; t++) {
+                    out[t] = r[t] * sc;
+                    pu[t] = u[t];
+                }
+                have_prev = 1;
+                a++;
+            }
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromLong(parity);
+    }
+done:
+    PyBuffer_Release(&frames);
+    PyBuffer_Release(&cs);
+    PyBuffer_Release(&sn);
+    PyBuffer_Release(&corners);
+    PyBuffer_Release(&q);
+    PyBuffer_Release(&qin);
     return result;
 }
 
@@ -1236,6 +1317,8 @@ static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
      "                 frames, num, den) -> -1, or the augmented index where numpy must decide"},
+    {"frames_quats", frames_quats, METH_VARARGS,
+     "frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> the chunk's flip parity (0 or 1)"},
     {"frames_quats_of", frames_quats_of, METH_VARARGS,
      "frames_quats_of(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, cs, sn, i0, i1, j0, q, q_in) -> flips"},
     {"corner_tail", corner_tail, METH_VARARGS, "corner_tail(q, q_in, corners, d) -> None"},

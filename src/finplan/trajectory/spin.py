@@ -270,6 +270,8 @@ def _corner_tail(q: FloatArray, q_in: FloatArray, corners: Any, compiled: bool =
     return SpinFrames(q, corners, q_in, turn)
 
 
+#: the compiled frames keep the (n + k, 9) travel frames between their two passes (else make them again)
+KEEP_FRAMES = True
 #: samples from which the compiled frames run on two threads (where the process may use two CPUs)
 THREAD_MIN_SAMPLES = 50_000
 
@@ -343,12 +345,12 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
     num, den, sn = np.empty(N), np.empty(N), np.empty(N)
     num[0], den[0] = 0.0, 1.0
     parts = _two_parts(n, c64)
-    none = bytearray()
+    frames = np.empty((N, 9)) if KEEP_FRAMES else bytearray()
 
     def transport(part: tuple[int, int, int, int]) -> int:
         i0, i1, j0, j1 = part
         st = _fg.frames_transport(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad, TOL.length_mm, lim, i0, i1, j0,
-                                  none, num[1:], den[1:])
+                                  frames, num[1:], den[1:])
         if st < 0:
             a0, a1 = i0 + j0, i1 + j1
             np.arctan2(num[a0:a1], den[a0:a1], out=num[a0:a1])
@@ -371,8 +373,12 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
     cs = den
     q = np.empty((n, 4))
     q_in = np.empty((k, 4))
-    flips = _on_threads(lambda pt: _fg.frames_quats_of(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad, TOL.length_mm,
-                                                       cs, sn, pt[0], pt[1], pt[2], q, q_in), parts)
+    if KEEP_FRAMES:
+        flips = _on_threads(lambda pt: _fg.frames_quats(frames, cs, sn, c64, n, pt[0], pt[1], pt[2], q, q_in), parts)
+    else:
+        flips = _on_threads(lambda pt: _fg.frames_quats_of(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad,
+                                                           TOL.length_mm, cs, sn, pt[0], pt[1], pt[2], q, q_in),
+                            parts)
     parity = 0
     for (i0, i1, j0, j1), f in zip(parts, flips):
         if parity:  # an odd number of flips before this part: its rows turn over too
