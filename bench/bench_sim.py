@@ -1,6 +1,6 @@
 """Benchmark of the simulated cell: compiled loop vs real time and vs the same loop in plain Python.
 
-    python bench/bench_sim.py [--quick]
+    python bench/bench_sim.py [--quick] [--only cell|run] [--recipe NAME ...]
 
 Prints ratios measured in this run (absolute times are noisy; ratios are the signal):
 
