@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of_each, load  # noqa: E402
+from _timing import load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 STL_RECIPE = ROOT / "recipes" / "die-stl-hilbert.yaml"
