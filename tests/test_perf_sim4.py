@@ -16,6 +16,7 @@
   changes no value;
 - the loop's force command made without np.where's mask, and the sensor noise drawn on a second thread,
   are the old arrays (and rng.normal's numbers);
+- numpy's OpenBLAS is held to one thread inside simulate() (the same bits) and given back its count after;
 - trace.csv formatted and written in chunks (each written while the next is formatted) is the trace's
   bytes, whatever the chunks;
 - the loop's input maker (kernel.gen_chunk), compiled alone with its stated flags, makes the inputs it
@@ -268,3 +269,23 @@ def test_lean_run_result_pickles_and_makes_its_rows_after():
     assert isinstance(again._sim.run, LeanCellRun)
     assert np.array_equal(again._sim.run.z_mm, res._sim.run.z_mm)
     assert again.summary == res.summary
+
+
+def test_one_blas_thread_inside_the_simulation_and_restored_after(monkeypatch):
+    from finplan.sim import engine, pages
+
+    blas = pages._openblas()
+    if blas is None:  # pragma: no cover - a numpy without its own OpenBLAS
+        pytest.skip("numpy's OpenBLAS not found")
+    before = blas[0]()
+    seen = []
+    real = engine._simulate
+
+    def spy(*args):
+        seen.append(blas[0]())
+        return real(*args)
+
+    monkeypatch.setattr(engine, "_simulate", spy)
+    key = "sim-seed000-pidff.yaml"
+    assert FP.fingerprint(*FP.run_case(key)) == REFERENCE[key]  # the same bits with one BLAS thread
+    assert seen == [1] and blas[0]() == before

@@ -136,7 +136,9 @@ def simulate(trajectory: Any, process: ProcessSpec | None = None, tool: Any = No
     ------
     UnknownNameError, RecipeError, LimitError, ProjectionError (exit 2); SimulationDivergedError (exit 1).
     """
-    with small_pages():
+    from .pages import OneBlasThread
+
+    with small_pages(), OneBlasThread():
         return _simulate(trajectory, process, tool, seed, bounds_mm, duration_s, roughness, python)
 
 

@@ -121,3 +121,55 @@ class Prefault:
             self._stop.set()
             self._thread.join()
             self._thread = None
+
+
+_blas: Any = None
+
+
+def _openblas() -> Any:
+    """(get, set) of the thread count of numpy's own OpenBLAS (the ``numpy.libs`` copy of a wheel), through
+    ctypes; None where numpy has another BLAS or none found."""
+    global _blas
+    if _blas is None:
+        _blas = False
+        try:
+            import ctypes
+            import glob
+
+            libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+            for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
+                lib = ctypes.CDLL(path)  # already loaded by numpy: the same library
+                get, put = lib.scipy_openblas_get_num_threads64_, lib.scipy_openblas_set_num_threads64_
+                get.restype = ctypes.c_int
+                get.argtypes = ()
+                put.restype = None
+                put.argtypes = (ctypes.c_int,)
+                _blas = (get, put)
+                break
+        except (OSError, AttributeError):  # pragma: no cover - another numpy build
+            _blas = False
+    return _blas or None
+
+
+class OneBlasThread:
+    """Context manager: numpy's OpenBLAS held to one thread inside the block (its count back after it).
+
+    The simulation's BLAS products are small (the roughness patch's plane fits); with more threads, OpenBLAS
+    wakes its pool for them, which then spins on the other CPUs for a while after each (measured: about
+    0.2 s of CPU a ``finplan run``, taken from the run's own helper threads or another job).  One thread
+    gives the same bits (tests/test_perf_sim4.py).  Where numpy's OpenBLAS is not found, nothing is done.
+    """
+
+    def __enter__(self) -> "OneBlasThread":
+        self._before = None
+        blas = _openblas()
+        if blas is not None:
+            before = int(blas[0]())
+            if before > 1:
+                blas[1](1)
+                self._before = before
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._before is not None:
+            _openblas()[1](self._before)
