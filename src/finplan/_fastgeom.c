@@ -260,14 +260,16 @@ static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
             PyErr_SetString(PyExc_ValueError, "frames_transport: bad sample range or corner start");
             goto done;
         }
-        if ((frames.len && check_buf("frames_transport", "frames", &frames, 9 * N, 8))
+        /* the frames kept: all 9 entries, or (no lead or tilt) x and z only, y = z x x made again from them */
+        const int width = frames.len == 6 * N * 8 && !in.rotate ? 6 : 9;
+        if ((frames.len && check_buf("frames_transport", "frames", &frames, width * N, 8))
             || check_buf("frames_transport", "num", &num, N > 0 ? N - 1 : 0, 8)
             || check_buf("frames_transport", "den", &den, N > 0 ? N - 1 : 0, 8))
             goto done;
         double *fr = frames.len ? (double *)frames.buf : NULL, *nu = (double *)num.buf, *de = (double *)den.buf;
         Py_ssize_t status = OK;
         Py_BEGIN_ALLOW_THREADS
-        double prev[9], ring[2][9]; /* without a frames buffer: the frames in turn in two slots */
+        double prev[9], ring[2][9]; /* the frames in turn in two slots (then kept in frames, if given) */
         const double *pf = NULL; /* the frame before the current one */
         Py_ssize_t j = j0;
         Py_ssize_t a = i0 + j0;
@@ -282,7 +284,7 @@ static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
         for (Py_ssize_t i = i0; i < i1 && status == OK; i++) {
             const int brk = j < in.k && in.corners[j] == i;
             for (int pass = 0; pass < 2 && status == OK; pass++) {
-                double *f = fr ? fr + 9 * a : ring[a & 1];
+                double *f = ring[a & 1];
                 if (pass == 0) {
                     if (!brk)
                         continue;
@@ -299,6 +301,15 @@ static PyObject *frames_transport(PyObject *Py_UNUSED(self), PyObject *args) {
                 if (pf && transport(&in, pf, f, nu + a - 1, de + a - 1)) {
                     status = a;
                     break;
+                }
+                if (fr) {
+                    double *st = fr + width * a;
+                    if (width == 9)
+                        memcpy(st, f, 9 * sizeof(double));
+                    else {
+                        st[0] = f[0]; st[1] = f[1]; st[2] = f[2];
+                        st[3] = f[6]; st[4] = f[7]; st[5] = f[8];
+                    }
                 }
                 pf = f;
                 a++;
@@ -505,6 +516,19 @@ done:
     return result;
 }
 
+/* frame a of the frames kept by frames_transport: all 9 entries, or x and z with y = z x x as frame_of makes it */
+static inline void kept_frame(const double *fr, int width, Py_ssize_t a, double *f) {
+    const double *st = fr + width * a;
+    if (width == 9) {
+        memcpy(f, st, 9 * sizeof(double));
+        return;
+    }
+    const double x0 = st[0], x1 = st[1], x2 = st[2], z0 = st[3], z1 = st[4], z2 = st[5];
+    f[0] = x0; f[1] = x1; f[2] = x2;
+    f[3] = z1 * x2 - z2 * x1; f[4] = z2 * x0 - z0 * x2; f[5] = z0 * x1 - z1 * x0;
+    f[6] = z0; f[7] = z1; f[8] = z2;
+}
+
 /* frames_quats(frames, cs, sn, corners, n, i0, i1, j0, q, q_in) -> flips (0/1)
  * Augmented entries of samples i0 <= i < i1 (j0: corners before i0): Shepperd's quaternion of the frame
  * turned by (cs, sn), made continuous along the sequence from the chunk's first entry (flipped where the
@@ -520,7 +544,8 @@ static PyObject *frames_quats(PyObject *Py_UNUSED(self), PyObject *args) {
     const Py_ssize_t k = corners.len / (Py_ssize_t)sizeof(int64_t);
     const Py_ssize_t N = n + k;
     const int64_t *cr = (const int64_t *)corners.buf;
-    if (check_buf("frames_quats", "frames", &frames, 9 * N, 8) || check_buf("frames_quats", "cs", &cs, N, 8)
+    const int width = frames.len == 6 * N * 8 ? 6 : 9; /* 6: x and z kept, y = z x x (no lead or tilt) */
+    if (check_buf("frames_quats", "frames", &frames, width * N, 8) || check_buf("frames_quats", "cs", &cs, N, 8)
         || check_buf("frames_quats", "sn", &sn, N, 8) || check_buf("frames_quats", "q", &q, 4 * n, 8)
         || check_buf("frames_quats", "q_in", &qin, 4 * k, 8))
         goto done;
@@ -538,7 +563,9 @@ static PyObject *frames_quats(PyObject *Py_UNUSED(self), PyObject *args) {
         Py_ssize_t a = i0 + j0, j = j0;
         if (a > 0 && i0 < i1) { /* the unit row before the chunk, for its first flip */
             double r[4];
-            const double sc = shepperd_turned(fr + 9 * (a - 1), c[a - 1], s[a - 1], r);
+            double f[9];
+            kept_frame(fr, width, a - 1, f);
+            const double sc = shepperd_turned(f, c[a - 1], s[a - 1], r);
             for (int t = 0; t < 4; t++)
                 pu[t] = r[t] * sc;
             have_prev = 1;
@@ -555,7 +582,9 @@ static PyObject *frames_quats(PyObject *Py_UNUSED(self), PyObject *args) {
                     out = qo + 4 * i;
                 }
                 double r[4], u[4];
-                double sc = shepperd_turned(fr + 9 * a, c[a], s[a], r);
+                double f[9];
+                kept_frame(fr, width, a, f);
+                double sc = shepperd_turned(f, c[a], s[a], r);
                 for (int t = 0; t < 4; t++)
                     u[t] = r[t] * sc;
                 if (have_prev) {

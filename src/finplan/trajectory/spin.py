@@ -345,7 +345,8 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
     num, den, sn = np.empty(N), np.empty(N), np.empty(N)
     num[0], den[0] = 0.0, 1.0
     parts = _two_parts(n, c64)
-    frames = np.empty((N, 9)) if KEEP_FRAMES else bytearray()
+    # the frames kept between the passes: x and z (y = z x x made again, the same bits) without lead or tilt
+    frames = np.empty((N, 6 if not rot else 9)) if KEEP_FRAMES else bytearray()
 
     def transport(part: tuple[int, int, int, int]) -> int:
         i0, i1, j0, j1 = part
