@@ -274,43 +274,53 @@ def _corner_tail(q: FloatArray, q_in: FloatArray, corners: Any, compiled: bool =
 KEEP_FRAMES = True
 #: samples from which the compiled frames run on two threads (where the process may use two CPUs)
 THREAD_MIN_SAMPLES = 50_000
+#: pieces the samples are cut into for two threads: each takes the next piece when done with one, so that a
+#: thread that gets no CPU (a busy machine) leaves its share to the other instead of keeping it waiting
+THREAD_PIECES = 8
 
 
 def _two_parts(n: int, corners: Any) -> list[tuple[int, int, int, int]]:
-    """Sample ranges (i0, i1) with their first corners j0, j1 of the compiled passes: one, or two halves
-    where :func:`finplan.sim.pages.helper_cpus` allows a helper thread and the path is long."""
+    """Sample ranges (i0, i1) with their first corners j0, j1 of the compiled passes: one, or
+    :data:`THREAD_PIECES` pieces where :func:`finplan.sim.pages.helper_cpus` allows a helper thread and the
+    path is long."""
     k = len(corners)
     if n >= THREAD_MIN_SAMPLES:
         from ..sim.pages import helper_cpus
 
         if helper_cpus() >= 2:
-            mid = n // 2
-            jm = int(np.searchsorted(corners, mid))
-            return [(0, mid, 0, jm), (mid, n, jm, k)]
+            cuts = [n * i // THREAD_PIECES for i in range(THREAD_PIECES + 1)]
+            js = [int(j) for j in np.searchsorted(corners, cuts[1:-1])]
+            js = [0, *js, k]
+            return [(cuts[i], cuts[i + 1], js[i], js[i + 1]) for i in range(THREAD_PIECES)]
     return [(0, n, 0, k)]
 
 
 def _on_threads(fn: Any, parts: list[Any]) -> list[Any]:
-    """``fn(part)`` for each part: the later ones on helper threads, the first on this one; the results."""
+    """``fn(part)`` for each part, on this thread and one helper thread, each taking the next part not yet
+    taken; the results in the parts' order (an exception re-raised here)."""
     if len(parts) == 1:
         return [fn(parts[0])]
+    import itertools
     import threading
 
     out: list[Any] = [None] * len(parts)
     err: list[BaseException] = []
+    take = itertools.count()  # next() is atomic under the GIL
 
-    def run(i: int) -> None:
+    def run() -> None:
         try:
-            out[i] = fn(parts[i])
+            while not err:
+                i = next(take)
+                if i >= len(parts):
+                    return
+                out[i] = fn(parts[i])
         except BaseException as e:  # noqa: BLE001 - re-raised on the calling thread
             err.append(e)
 
-    threads = [threading.Thread(target=run, args=(i,)) for i in range(1, len(parts))]
-    for t in threads:
-        t.start()
-    run(0)
-    for t in threads:
-        t.join()
+    helper = threading.Thread(target=run)
+    helper.start()
+    run()
+    helper.join()
     if err:
         raise err[0]
     return out

@@ -793,13 +793,15 @@ THREAD_MIN_MOVES = 50_000
 
 
 def _move_halves(m: int) -> list[tuple[int, int]]:
-    """[(0, m)], or the two halves of the moves where there are many and
-    :func:`finplan.sim.pages.helper_cpus` allows a helper thread."""
+    """[(0, m)], or the moves in :data:`finplan.trajectory.spin.THREAD_PIECES` pieces for two threads where
+    there are many and :func:`finplan.sim.pages.helper_cpus` allows a helper thread."""
     if m >= THREAD_MIN_MOVES:
         from ..sim.pages import helper_cpus
+        from .spin import THREAD_PIECES
 
         if helper_cpus() >= 2:
-            return [(0, m // 2), (m // 2, m)]
+            cuts = [m * i // THREAD_PIECES for i in range(THREAD_PIECES + 1)]
+            return [(cuts[i], cuts[i + 1]) for i in range(THREAD_PIECES)]
     return [(0, m)]
 
 
