@@ -270,7 +270,8 @@ def _corner_tail(q: FloatArray, q_in: FloatArray, corners: Any, compiled: bool =
     return SpinFrames(q, corners, q_in, turn)
 
 
-#: the compiled frames keep the (n + k, 9) travel frames between their two passes (else make them again)
+#: the compiled frames keep the travel frames between their two passes ((n + k, 6) without lead or tilt, else
+#: (n + k, 9)); False: the second pass makes them again (less memory, more arithmetic: slower here)
 KEEP_FRAMES = True
 #: samples from which the compiled frames run on two threads (where the process may use two CPUs)
 THREAD_MIN_SAMPLES = 50_000
@@ -350,8 +351,8 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
     else:
         rot = b""
     lim = -1.0 + math.sin(math.radians(SPIN_REF_MIN_DEG))
-    # one array through the transport's sine terms, their angles, the running angle psi; one through the
-    # cosine terms and cos(psi); sin(psi): three (n + k,) arrays, and no (n + k, 9) frames kept in memory
+    # one array through the transport's sine terms, their angles and the running angle psi; one through the
+    # cosine terms and cos(psi); sin(psi): three (n + k,) arrays
     num, den, sn = np.empty(N), np.empty(N), np.empty(N)
     num[0], den[0] = 0.0, 1.0
     parts = _two_parts(n, c64)
