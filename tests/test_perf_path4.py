@@ -273,8 +273,13 @@ def _path_timings():
     return out
 
 
-def test_segment_times_and_speeds_bit_for_bit(monkeypatch) -> None:
+@pytest.mark.parametrize("threads", [False, True])
+def test_segment_times_and_speeds_bit_for_bit(monkeypatch, threads) -> None:
     from finplan.trajectory import timing
+
+    if threads:  # in pieces (on two threads where allowed)
+        monkeypatch.setattr(timing, "THREAD_MIN_MOVES", 10)
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
 
     rng = np.random.default_rng(5)
     for tp, tm in _path_timings():
@@ -373,8 +378,10 @@ def test_project_plane_bit_for_bit_or_declines() -> None:
 @pytest.mark.parametrize("name,sets", [("die-stl-hilbert.yaml", ["path.order=5"]), ("die-zigzag.yaml", []),
                                        ("die-hilbert5.yaml", ["path.order=4"]),
                                        ("die-stl-hilbert.yaml", ["path.order=4", "motion.sample_mm=0.7"])])
-def test_plan_bit_for_bit(monkeypatch, name, sets) -> None:
-    """The whole plan (toolpath, time law, samples, frames) with every compiled stage and with none."""
+@pytest.mark.parametrize("threads", [False, True])
+def test_plan_bit_for_bit(monkeypatch, name, sets, threads) -> None:
+    """The whole plan (toolpath, time law, samples, frames) with every compiled stage and with none (and the
+    compiled stages in pieces on two threads)."""
     from finplan.geometry import mesh
     from finplan.planning import plan
     from finplan.recipe import load_recipe
@@ -383,6 +390,11 @@ def test_plan_bit_for_bit(monkeypatch, name, sets) -> None:
 
     r = load_recipe(ROOT / "recipes" / name, sets)
     monkeypatch.setattr(mesh.MeshSurface, "PLANE_MIN_POINTS", 1)
+    if threads:
+        monkeypatch.setattr(mesh, "THREAD_MIN_ROWS", 10)
+        monkeypatch.setattr(spin, "THREAD_MIN_SAMPLES", 10)
+        monkeypatch.setattr(timing, "THREAD_MIN_MOVES", 10)
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
     fast = plan(r).trajectory
     with monkeypatch.context() as m:
         for mod in (mesh, model, timing, spin):

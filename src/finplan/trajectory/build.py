@@ -309,9 +309,12 @@ def _law_positions(s: FloatArray, move: Any, corner_s: FloatArray, move_s: Float
     same bits)."""
     fg = _fastgeom()
     if fg is not None and len(corner_s) >= 2 and len(move_s) == len(corner_s):
+        from .timing import _pieces
+
         out = np.empty(len(s))
-        fg.law_positions(np.ascontiguousarray(s, dtype=float), np.ascontiguousarray(move, dtype=np.int64),
-                         np.ascontiguousarray(corner_s, dtype=float), np.ascontiguousarray(move_s, dtype=float), out)
+        sc, mc = np.ascontiguousarray(s, dtype=float), np.ascontiguousarray(move, dtype=np.int64)
+        cc, ms = np.ascontiguousarray(corner_s, dtype=float), np.ascontiguousarray(move_s, dtype=float)
+        _pieces(lambda pt: fg.law_positions(sc[pt[0]:pt[1]], mc[pt[0]:pt[1]], cc, ms, out[pt[0]:pt[1]]), len(s))
         return out
     ds = np.clip(s - corner_s[move], 0.0, None)
     return np.minimum(move_s[move] + ds, move_s[move + 1])

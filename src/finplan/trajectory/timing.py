@@ -118,10 +118,16 @@ class PathTiming:
             # the same arithmetic sample by sample, compiled (tests/test_perf_path4.py compares the bits)
             t = np.ascontiguousarray(t_s, dtype=float)
             v, a = np.empty(len(t)), np.empty(len(t))
-            hb = b"" if hint is None else np.ascontiguousarray(hint, dtype=np.int64)
+            hb = None if hint is None else np.ascontiguousarray(hint, dtype=np.int64)
+            cols = self._columns("t0_s", "v0_mm_s", "a0_mm_s2", "j_mm_s3", "dur_s")
+
+            def piece(part: tuple[int, int]) -> None:
+                lo, hi = part
+                _fg.speed_accel(*cols, self.duration_s, t[lo:hi], b"" if hb is None else hb[lo:hi], v[lo:hi],
+                                a[lo:hi])
+
             try:
-                _fg.speed_accel(*self._columns("t0_s", "v0_mm_s", "a0_mm_s2", "j_mm_s3", "dur_s"),
-                                self.duration_s, t, hb, v, a)
+                _pieces(piece, len(t))
                 return v, a
             except ValueError:  # a hint outside the segments: numpy's indexing decides
                 pass
@@ -149,8 +155,13 @@ class PathTiming:
             # segments without jerk (the trapezoid's), compiled: the same arithmetic and bits
             sq = np.ascontiguousarray(s_mm, dtype=float)
             t, seg = np.empty(len(sq)), np.empty(len(sq), dtype=np.intp)
-            if _fg.segment_times_quad(*self._columns("s0_mm", "t0_s", "v0_mm_s", "a0_mm_s2", "j_mm_s3", "dur_s"),
-                                      self.length_mm, TINY, sq, t, seg) < 0:
+            cols = self._columns("s0_mm", "t0_s", "v0_mm_s", "a0_mm_s2", "j_mm_s3", "dur_s")
+
+            def piece(part: tuple[int, int]) -> int:
+                lo, hi = part
+                return _fg.segment_times_quad(*cols, self.length_mm, TINY, sq[lo:hi], t[lo:hi], seg[lo:hi])
+
+            if all(bad < 0 for bad in _pieces(piece, len(sq))):
                 return t, seg
         s = np.clip(np.asarray(s_mm, float), 0.0, self.length_mm)
         i = np.clip(np.searchsorted(self.s0_mm, s, side="right") - 1, 0, len(self.s0_mm) - 1)
@@ -788,8 +799,15 @@ def _blend(h: FloatArray, v_max: Any, a_max: float, j_max: float | None, jerk: b
                           v[:-1], phases)
 
 
-#: moves from which the compiled trapezoid phases run in two halves on two threads
+#: moves (or samples) from which the compiled trapezoid phases (and the samples' times) run on two threads
 THREAD_MIN_MOVES = 50_000
+
+
+def _pieces(fn: Any, m: int) -> list[Any]:
+    """``fn((lo, hi))`` over the pieces of range(m) of :func:`_move_halves` (on two threads where allowed)."""
+    from .spin import _on_threads
+
+    return _on_threads(fn, _move_halves(m))
 
 
 def _move_halves(m: int) -> list[tuple[int, int]]:
