@@ -194,7 +194,7 @@ def test_input_maker_compiled_alone_gives_the_bits_it_gives_in_the_loop():
 
 
 @pytest.mark.parametrize("n,chunk", [(0, 5), (1, 5), (5, 5), (6, 5), (40_000, 16384), (1000, 7)])
-def test_trace_chunks_join_to_the_trace_bytes(n, chunk):
+def test_trace_chunks_join_to_the_trace_bytes(n, chunk, monkeypatch):
     import numpy as np
 
     from finplan.sim import tracefmt
@@ -207,9 +207,11 @@ def test_trace_chunks_join_to_the_trace_bytes(n, chunk):
         cols[1][2] = -0.0
         cols[3][3] = 0.125  # a tie at nine digits: left to Python's %
     want = bytes(tracefmt.format_columns(cols, 9, header="a,b,c,d,e\n"))
-    chunks = list(tracefmt.format_column_chunks(cols, 9, header="a,b,c,d,e\n", chunk_rows=chunk))
-    assert b"".join(bytes(c) for c in chunks) == want
-    assert len(chunks) == max(1, -(-n // chunk))
+    for threads in (1, 2):  # every second chunk by a helper thread, or all here
+        monkeypatch.setattr(tracefmt, "_threads_for", lambda values, k=threads: k)
+        chunks = list(tracefmt.format_column_chunks(cols, 9, header="a,b,c,d,e\n", chunk_rows=chunk))
+        assert b"".join(bytes(c) for c in chunks) == want
+        assert len(chunks) == max(1, -(-n // chunk))
 
 
 def test_run_folder_trace_written_in_chunks_is_the_trace_bytes(tmp_path, monkeypatch):

@@ -396,7 +396,8 @@ def format_column_chunks(columns: "list[np.ndarray]", precision: int = 9, header
     the header with the first):
     joined, the same bytes.  Each chunk is formatted when the next one is asked for, into a buffer of its own
     (a consumer may keep it), so that writing one overlaps the formatting of the next
-    (:func:`finplan.fileio.write_chunks`)."""
+    (:func:`finplan.fileio.write_chunks`); a trace of :data:`THREAD_VALUES` values or more has every second
+    chunk formatted by a second thread where this process may use two CPUs (the same bytes)."""
     cols = [np.asarray(c, dtype=np.float64) for c in columns]
     m = len(cols)
     n = cols[0].shape[0] if m else 0
@@ -406,9 +407,26 @@ def format_column_chunks(columns: "list[np.ndarray]", precision: int = 9, header
     if n <= step:
         yield format_columns(cols, precision, header, delimiter, newline)
         return
-    for a in range(0, n, step):
-        b = min(n, a + step)
-        yield _format_chunk([c[a:b] for c in cols], precision, header if a == 0 else "", delimiter, newline)
+    starts = list(range(0, n, step))
+
+    def chunk(a: int) -> "bytes | memoryview":
+        return _format_chunk([c[a:a + step] for c in cols], precision, header if a == 0 else "", delimiter,
+                             newline)
+
+    if _threads_for(n * m) < 2:
+        for a in starts:
+            yield chunk(a)
+        return
+    # a trace worth it, two CPUs: every second chunk formatted by a helper thread while this one formats the
+    # chunk before it (the compiled pass releases the GIL); the chunks come out in order, the same bytes
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1, thread_name_prefix="finplan-trace") as pool:
+        for i in range(0, len(starts), 2):
+            ahead = pool.submit(chunk, starts[i + 1]) if i + 1 < len(starts) else None
+            yield chunk(starts[i])
+            if ahead is not None:
+                yield ahead.result()
 
 
 def _format_chunk(cols: "list[np.ndarray]", precision: int, header: str, delimiter: str,
