@@ -10,4 +10,4 @@ from setuptools import Extension, setup
 setup(ext_modules=[Extension("finplan._fastfmt", ["src/finplan/_fastfmt.c"], optional=True,
                              extra_compile_args=["-O2"]),
                    Extension("finplan._fastgeom", ["src/finplan/_fastgeom.c"], optional=True,
-                             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"])])
+                             extra_compile_args=["-O3", "-ffp-contract=off", "-fno-fast-math"])])

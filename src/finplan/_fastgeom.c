@@ -648,7 +648,7 @@ static PyObject *frames_quats_of(PyObject *Py_UNUSED(self), PyObject *args) {
         double *qo = (double *)q.buf, *qi = (double *)qin.buf;
         int parity = 0, failed = 0;
         Py_BEGIN_ALLOW_THREADS
-        double pu[4], f[9], dv[3];
+        double pu[4] = {0}, f[9] = {0}, dv[3] = {0};
         int have_prev = 0;
         Py_ssize_t a = i0 + j0, j = j0;
         if (a > 0 && i0 < i1) { /* the unit row before the chunk (sample i0 - 1's own frame), for its first flip */
