@@ -323,12 +323,17 @@ def test_minimal_frames_given_or_own_directions(monkeypatch) -> None:
                                        ("die-hilbert4.yaml", []), ("step-die-holed-hilbert.yaml", []),
                                        ("die-stl-hilbert.yaml", ["path.order=3", "path.normal=face",
                                                                  "path.region.direction=[0.1, 0.05, -1]"])])
-def test_toolpath_bit_for_bit(monkeypatch, name, sets) -> None:
+@pytest.mark.parametrize("threads", [False, True])
+def test_toolpath_bit_for_bit(monkeypatch, name, sets, threads) -> None:
     """generate_toolpath with the compiled passes (mesh hits and rays, arc length and corners) and without."""
     from finplan.geometry import load_surface, mesh
     from finplan.recipe import load_recipe
     from finplan.toolpaths import generate_toolpath, model
 
+    if threads:
+        monkeypatch.setattr(mesh, "THREAD_MIN_ROWS", 10)
+        monkeypatch.setattr(model, "THREAD_MIN_POINTS", 10)
+        monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
     r = load_recipe(ROOT / "recipes" / name, sets)
     monkeypatch.setattr(mesh.MeshSurface, "PLANE_MIN_POINTS", 1)  # the compiled rays on every projection
     fast = generate_toolpath(load_surface(r.surface), r.path, r.tool)
@@ -394,6 +399,7 @@ def test_plan_bit_for_bit(monkeypatch, name, sets, threads) -> None:
         monkeypatch.setattr(mesh, "THREAD_MIN_ROWS", 10)
         monkeypatch.setattr(spin, "THREAD_MIN_SAMPLES", 10)
         monkeypatch.setattr(timing, "THREAD_MIN_MOVES", 10)
+        monkeypatch.setattr(model, "THREAD_MIN_POINTS", 10)
         monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
     fast = plan(r).trajectory
     with monkeypatch.context() as m:

@@ -463,14 +463,15 @@ done:
     return result;
 }
 
-/* polyline_measure(pts, inner, tiny, s, cos) -> None
+/* polyline_measure(pts, inner, tiny, s, cos, what=3) -> None (what: 1 the arc length, 2 the cosines, 3 both)
  * model.polyline_toolpath's arc length and corner cosines: s[i] the running sum of the chord lengths
  * sqrt((x^2 + y^2) + z^2) (numpy's cumsum, in order), and at each inner break b the cosine between chords
  * b - 1 and b, ((x x' + z z') + y y') / max(|c||c'|, tiny), clipped to [-1, 1] (its arccos stays numpy's). */
 static PyObject *polyline_measure(PyObject *Py_UNUSED(self), PyObject *args) {
     Py_buffer pb, bb, sb, cb;
     double tiny;
-    if (!PyArg_ParseTuple(args, "y*y*dw*w*", &pb, &bb, &tiny, &sb, &cb))
+    int what = 3;
+    if (!PyArg_ParseTuple(args, "y*y*dw*w*|i", &pb, &bb, &tiny, &sb, &cb, &what))
         return NULL;
     PyObject *result = NULL;
     const Py_ssize_t n = pb.len / 24, k = bb.len / 8;
@@ -489,14 +490,16 @@ static PyObject *polyline_measure(PyObject *Py_UNUSED(self), PyObject *args) {
         const double *p = (const double *)pb.buf;
         double *so = (double *)sb.buf, *co = (double *)cb.buf;
         Py_BEGIN_ALLOW_THREADS
-        so[0] = 0.0;
-        for (Py_ssize_t i = 0; i + 1 < n; i++) {
-            const double *a = p + 3 * i;
-            const double cx = a[3] - a[0], cy = a[4] - a[1], cz = a[5] - a[2];
-            const double ln = sqrt((cx * cx + cy * cy) + cz * cz);
-            so[i + 1] = i ? so[i] + ln : ln;
+        if (what & 1) {
+            so[0] = 0.0;
+            for (Py_ssize_t i = 0; i + 1 < n; i++) {
+                const double *a = p + 3 * i;
+                const double cx = a[3] - a[0], cy = a[4] - a[1], cz = a[5] - a[2];
+                const double ln = sqrt((cx * cx + cy * cy) + cz * cz);
+                so[i + 1] = i ? so[i] + ln : ln;
+            }
         }
-        for (Py_ssize_t j = 0; j < k; j++) {
+        for (Py_ssize_t j = 0; j < k && (what & 2); j++) {
             const double *a = p + 3 * (br[j] - 1), *b = p + 3 * br[j];
             const double ux = b[0] - a[0], uy = b[1] - a[1], uz = b[2] - a[2];
             const double vx = b[3] - b[0], vy = b[4] - b[1], vz = b[5] - b[2];
@@ -1353,7 +1356,7 @@ static PyMethodDef methods[] = {
     {"corner_tail", corner_tail, METH_VARARGS, "corner_tail(q, q_in, corners, d) -> None"},
     {"chart_turns", chart_turns, METH_VARARGS,
      "chart_turns(c, thr, band, tiny, length_tol, step, slack, cos, code) -> (repeated, all_one)"},
-    {"polyline_measure", polyline_measure, METH_VARARGS, "polyline_measure(pts, inner, tiny, s, cos) -> None"},
+    {"polyline_measure", polyline_measure, METH_VARARGS, "polyline_measure(pts, inner, tiny, s, cos, what=3) -> None"},
     {"mesh_hits", mesh_hits, METH_VARARGS,
      "mesh_hits(table, width, tri, o, d, vertex, offsets, start, stop, pts, nrm) -> None"},
     {"sweep_trapezoid", sweep_trapezoid, METH_VARARGS, "sweep_trapezoid(bound, h, amax, vmax, reach_rel, out, reverse=False) -> None"},

@@ -159,7 +159,8 @@ def polyline_toolpath(chart: "Chart", chart_pts: FloatArray, path: "PathSpec", p
         # the arc length and the corners' cosines in one compiled pass (the same sums and bits)
         s = np.empty(len(pts))
         cos = np.empty(len(corner))
-        _fg.polyline_measure(pts, np.ascontiguousarray(breaks[1:-1], dtype=np.int64), TINY, s, cos)
+        inner = np.ascontiguousarray(breaks[1:-1], dtype=np.int64)
+        _two_ways(lambda what: _fg.polyline_measure(pts, inner, TINY, s, cos, what), len(pts))
         corner = np.arccos(cos)
     else:
         s, corner = _measure_numpy(pts, breaks, corner)
@@ -228,14 +229,55 @@ def _chart_fast(chart: "Chart", c: FloatArray, path: "PathSpec") -> tuple[Any, .
     step = probe.max_chart_step_mm(path.chord_tol_mm, spacing)
     cos = np.empty(len(c) - 2)
     code = np.empty(len(c) - 2, dtype=np.uint8)
-    repeated, all_one = _fg.chart_turns(np.ascontiguousarray(c), math.cos(CORNER_RAD), TOL.turn_cos, TINY,
-                                        TOL.length_mm, step, TOL.round_slack, cos, code)
-    if repeated or not all_one or not float(len(c)) <= MAX_POINTS:
+    cc = np.ascontiguousarray(c)
+    k = len(c) - 2
+
+    def piece(what: int) -> tuple[int, int]:  # what 1: the first half of the cosines, 2: the rest (3: all)
+        lo, hi = (0, k) if what == 3 else ((0, k // 2) if what == 1 else (k // 2, k))
+        return _fg.chart_turns(cc[lo:hi + 2], math.cos(CORNER_RAD), TOL.turn_cos, TINY, TOL.length_mm, step,
+                               TOL.round_slack, cos[lo:hi], code[lo:hi])
+
+    res = _two_ways(piece, len(c))
+    if any(rep for rep, _ in res) or not all(one for _, one in res) or not float(len(c)) <= MAX_POINTS:
         return None
     near = np.flatnonzero(code == 2)
     code[near] = np.arccos(cos[near]) > CORNER_RAD
     corner_v = np.r_[0, np.flatnonzero(code) + 1, len(c) - 1]
     return corner_v, probe, spacing
+
+
+#: points from which a toolpath's compiled passes run in two parts on two threads
+THREAD_MIN_POINTS = 50_000
+
+
+def _two_ways(fn: Any, n: int) -> list[Any]:
+    """``[fn(3)]``, or ``fn(1)`` and ``fn(2)`` on this thread and a helper thread where there are many points and
+    :func:`finplan.sim.pages.helper_cpus` allows one (``fn`` releases the GIL; the two share no output)."""
+    if n >= THREAD_MIN_POINTS:
+        from ..sim.pages import helper_cpus
+
+        if helper_cpus() >= 2:
+            import threading
+
+            out: list[Any] = [None, None]
+            err: list[BaseException] = []
+
+            def second() -> None:
+                try:
+                    out[1] = fn(2)
+                except BaseException as e:  # noqa: BLE001 - re-raised on the calling thread
+                    err.append(e)
+
+            t = threading.Thread(target=second)
+            t.start()
+            try:
+                out[0] = fn(1)
+            finally:
+                t.join()
+            if err:
+                raise err[0]
+            return out
+    return [fn(3)]
 
 
 def _measure_numpy(pts: FloatArray, breaks: IntArray, corner: FloatArray) -> tuple[FloatArray, FloatArray]:
