@@ -67,7 +67,15 @@ def main() -> None:
     Everything that must happen at exit still does: files are written and closed by the
     commands themselves, ``atexit`` handlers run, and objects freed by reference counting
     are freed as before.
+
+    It also sets ``OPENBLAS_NUM_THREADS=1`` unless the user set it (before numpy is imported).
     """
+    if "numpy" not in sys.modules:
+        # one BLAS thread (a user's own setting wins): finplan's matrices are small, and OpenBLAS's idle
+        # threads spin on the CPU a command's own helper threads need (16 % of a `finplan run`'s CPU)
+        import os
+
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from ._apps import root
 
     load_commands(modules_for(sys.argv[1:]))
