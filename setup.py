@@ -1,8 +1,13 @@
-"""Build of finplan's one optional C extension (the project's metadata is in pyproject.toml).
+"""Build of finplan's two optional C extensions (the project's metadata is in pyproject.toml).
 
-``finplan._fastfmt`` formats trajectory CSV rows about 5x faster than the numpy formatter it
-speeds up (:mod:`finplan.program.fixedfmt`, the same bytes).  It is optional: where no C compiler
-is found the install goes on without it and finplan uses the numpy formatter.
+``finplan._fastfmt`` writes and reads the large files: trajectory CSV and JSON rows, G-code lines,
+the numbers of G-code words and of trajectory CSVs, the limits gate's words of a program (the
+references: :mod:`finplan.program.fixedfmt`, :mod:`finplan.program.gcode_read`, pandas).
+``finplan._fastgeom`` runs the plan's per-point stages (minimum-spin frames and quaternions, the
+time law's phases and samples, a mesh toolpath's rays and hits); it is built without fused
+multiply-adds or fast math, so it gives numpy's bits.  Both are optional: where no C compiler is
+found the install goes on without them and finplan uses the numpy code, which gives the same
+bytes and bits (the tests compare the two).
 """
 
 from setuptools import Extension, setup
