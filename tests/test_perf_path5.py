@@ -293,3 +293,13 @@ def test_a_text_that_changes_in_the_second_half_goes_to_pandas(halves, monkeypat
     assert PO._csv_columns_compiled(_big_csv(4000, ("gaussian", "flat"))) is None
     monkeypatch.setattr(pages, "helper_cpus", lambda: 1)  # one part: the reader itself sees the change
     assert PO._csv_columns_compiled(_big_csv(4000, ("gaussian", "flat"))) is None
+
+
+@pytest.mark.skipif(__import__("os").environ.get("CI", "").lower() != "true",
+                    reason="in CI only: there the install must have compiled both optional extensions")
+def test_the_ci_install_compiled_both_extensions():
+    """setup.py's extensions are optional, so a compile error would only skip their tests: CI says so."""
+    import importlib
+
+    for name in ("finplan._fastfmt", "finplan._fastgeom"):
+        importlib.import_module(name)
