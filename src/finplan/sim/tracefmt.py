@@ -372,10 +372,14 @@ def format_columns(columns: "list[np.ndarray]", precision: int = 9, header: str 
         pos += used2
     else:
         pos, ties = _format_range(cols, 0, n, fmt, out, len(hb))
-    body = memoryview(out)[:pos]
+    return _with_ties(memoryview(out)[:pos], ties, precision)
+
+
+def _with_ties(body: memoryview, ties: list, precision: int) -> "memoryview | bytes":
+    """``body`` with the values the compiled formatter left out (``(position, value)`` pairs, in order)
+    formatted by Python's ``%`` where they belong."""
     if not ties:
         return body
-    # the values left out, formatted by Python's % where they belong
     parts = []
     start = 0
     for p, v in ties:
@@ -440,14 +444,4 @@ def _format_chunk(cols: "list[np.ndarray]", precision: int, header: str, delimit
     out = np.empty(len(hb) + n * m * (MAX_BYTES + 1) + 32, dtype=np.uint8)
     out[:len(hb)] = np.frombuffer(hb, dtype=np.uint8)
     pos, ties = _format_range(cols, 0, n, (precision, ord(delimiter), ord(newline)), out, len(hb))
-    body = memoryview(out)[:pos]
-    if not ties:
-        return body
-    parts = []
-    start = 0
-    for p, v in ties:
-        parts.append(body[start:p])
-        parts.append((f"%.{precision}g" % v).encode("ascii"))
-        start = p
-    parts.append(body[start:])
-    return b"".join(parts)
+    return _with_ties(memoryview(out)[:pos], ties, precision)
