@@ -303,3 +303,18 @@ def test_the_ci_install_compiled_both_extensions():
 
     for name in ("finplan._fastfmt", "finplan._fastgeom"):
         importlib.import_module(name)
+
+
+@pytest.mark.parametrize("given, expected", [(None, "1"), ("3", "3")])
+def test_the_console_script_holds_openblas_to_one_thread_unless_the_user_set_it(given, expected):
+    import os
+
+    code = ("import os, sys\nfrom finplan.cli import main\nsys.argv = ['finplan', '--version']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "import numpy\nprint(os.environ['OPENBLAS_NUM_THREADS'])\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == expected
