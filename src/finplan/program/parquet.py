@@ -128,7 +128,10 @@ def write_table(fh: IO[bytes], columns: Sequence[tuple[str, np.ndarray]], metada
         dt = np.dtype("<f8") if a.dtype.kind == "f" else np.dtype("<i8")
         if a.dtype.kind not in "fiu" or a.ndim != 1 or len(a) != n:
             raise ValueError(f"column {name}: a 1-D numeric array of {n} values is needed")
-        arrays.append((name, np.ascontiguousarray(a, dtype=dt)))
+        arrays.append((name, a if a.dtype == dt else a.astype(dt)))
+    # a strided column (a column of an (n, 3) array) goes out a page at a time through one reused buffer,
+    # not as a contiguous copy of the whole column (its fresh pages cost more than the copy)
+    page_buf = np.empty(PAGE_ROWS * 8, np.uint8)
     at = 0
 
     def put(b: Any) -> None:
@@ -145,7 +148,12 @@ def write_table(fh: IO[bytes], columns: Sequence[tuple[str, np.ndarray]], metada
             hi = min(n, lo + PAGE_ROWS)
             put(_page_header(hi - lo, (hi - lo) * width))
             if hi > lo:
-                put(memoryview(a[lo:hi]).cast("B"))
+                part = a[lo:hi]
+                if not part.flags.c_contiguous:
+                    staged = page_buf[:(hi - lo) * width].view(a.dtype)
+                    np.copyto(staged, part)
+                    part = staged
+                put(memoryview(part).cast("B"))
         size = at - start
         meta = (_Struct().i32(1, _TYPE[a.dtype]).list(2, _I32, [_PLAIN, _RLE]).list(3, _BINARY, [name.encode()])
                 .i32(4, _UNCOMPRESSED).i64(5, n).i64(6, size).i64(7, size).i64(9, start))
