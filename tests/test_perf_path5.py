@@ -17,7 +17,8 @@ from conftest import RECIPES  # noqa: E402
 from finplan.errors import LimitError  # noqa: E402
 from finplan.planning import plan  # noqa: E402
 from finplan.program import read_trajectory, write_trajectory  # noqa: E402
-from finplan.program.poses import _beside, write_parquet  # noqa: E402
+from finplan.program.poses import write_parquet  # noqa: E402
+from finplan.threads import beside  # noqa: E402
 from finplan.recipe import load_recipe  # noqa: E402
 
 
@@ -62,14 +63,14 @@ def test_a_write_that_fails_raises_its_error_after_the_gate():
         raise OSError(28, "No space left on device")
 
     with pytest.raises(OSError, match="No space"):
-        _beside(work, lambda: seen.append("gate"))
+        beside(work, lambda: seen.append("gate"))
     assert seen == ["gate"]
 
     def gate():
         raise LimitError("the gate's error comes first")
 
     with pytest.raises(LimitError, match="first"):
-        _beside(work, gate)
+        beside(work, gate)
 
 
 def test_the_recipe_writer_passes_the_gate_beside_the_write(tmp_path, die):
@@ -318,3 +319,19 @@ def test_the_console_script_holds_openblas_to_one_thread_unless_the_user_set_it(
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == expected
+
+
+def test_the_shared_helper_threads_keep_the_order_and_raise_the_first_error(monkeypatch):
+    import finplan.sim.pages as pages
+    from finplan import threads
+
+    assert threads.on_threads(lambda k: k * k, list(range(20))) == [k * k for k in range(20)]
+    with pytest.raises(ZeroDivisionError):
+        threads.on_threads(lambda k: 1 // (k - 7), list(range(20)))
+    monkeypatch.setattr(pages, "helper_cpus", lambda: 1)
+    assert threads.row_pieces(10 ** 6, 10) == [(0, 10 ** 6)]
+    monkeypatch.setattr(pages, "helper_cpus", lambda: 2)
+    pieces = threads.row_pieces(1001, 10)
+    assert len(pieces) == threads.THREAD_PIECES and pieces[0][0] == 0 and pieces[-1][1] == 1001
+    assert all(a[1] == b[0] for a, b in zip(pieces, pieces[1:]))
+    assert threads.row_pieces(9, 10) == [(0, 9)]

@@ -447,44 +447,13 @@ class MeshSurface(Surface):
 
 #: rows from which the compiled hits run on two threads
 THREAD_MIN_ROWS = 50_000
-#: pieces the rows are cut into for two threads (each takes the next when done: a helper thread that gets
-#: no CPU on a busy machine leaves its share to the calling thread)
-THREAD_PIECES = 8
-
-
 def _split_rows(fn: Any, m: int) -> None:
-    """``fn(0, m)``, or ``fn(a, b)`` over :data:`THREAD_PIECES` pieces of the rows on this thread and a helper
-    thread where there are many rows and :func:`finplan.sim.pages.helper_cpus` allows one (``fn`` releases the
-    GIL; the pieces share no output)."""
-    if m >= THREAD_MIN_ROWS:
-        from ..sim.pages import helper_cpus
+    """``fn(0, m)``, or ``fn(a, b)`` over pieces of the rows on this thread and a helper thread where there are
+    :data:`THREAD_MIN_ROWS` or more and one is allowed (:mod:`finplan.threads`; ``fn`` releases the GIL, the
+    pieces share no output)."""
+    from ..threads import on_threads, row_pieces
 
-        if helper_cpus() >= 2:
-            import itertools
-            import threading
-
-            cuts = [m * i // THREAD_PIECES for i in range(THREAD_PIECES + 1)]
-            take = itertools.count()  # next() is atomic under the GIL
-            err: list[BaseException] = []
-
-            def run() -> None:
-                try:
-                    while not err:
-                        i = next(take)
-                        if i >= THREAD_PIECES:
-                            return
-                        fn(cuts[i], cuts[i + 1])
-                except BaseException as e:  # noqa: BLE001 - re-raised on the calling thread
-                    err.append(e)
-
-            t = threading.Thread(target=run)
-            t.start()
-            run()
-            t.join()
-            if err:
-                raise err[0]
-            return
-    fn(0, m)
+    on_threads(lambda piece: fn(*piece), row_pieces(m, THREAD_MIN_ROWS))
 
 
 def unitize_rows(vectors: FloatArray) -> FloatArray:

@@ -13,6 +13,7 @@ import numpy as np
 from ..errors import FileInputError
 from ..fileio import WritebackFile, atomic_write, read_text, write_chunks
 from ..jsonio import json_safe, json_text
+from ..threads import beside, helper_allowed, on_threads
 from ..tolerances import TOL
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -291,33 +292,8 @@ def write_parquet(tr: "Trajectory", path: "str | os.PathLike[str]", gate: "Calla
         if gate is None:
             write()
         else:
-            _beside(write, gate)
+            beside(write, gate)
     return Path(path)
-
-
-def _beside(work: "Callable[[], Any]", gate: "Callable[[], Any]") -> None:
-    """``work()`` on a second thread while ``gate()`` runs on this one; both end before this returns.
-
-    The gate's error comes first (the work's output is then discarded by the caller), then the work's.
-    """
-    import threading
-
-    failed: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            work()
-        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
-            failed.append(exc)
-
-    t = threading.Thread(target=run, name="finplan-write", daemon=True)
-    t.start()
-    try:
-        gate()
-    finally:
-        t.join()
-    if failed:
-        raise failed[0]
 
 
 def read_parquet(path: str | os.PathLike[str]) -> "Trajectory":
@@ -446,22 +422,19 @@ def _csv_columns_compiled(text: str) -> "tuple[dict[str, np.ndarray], dict[str, 
         return None
     # the rows in two halves, cut at a line end, read at once on two threads where the process may use two CPUs
     parts = [nl + 1, len(text)]
-    if len(text) - nl - 1 >= CSV_SPLIT_BYTES:
-        from ..sim.pages import helper_cpus
-
-        if helper_cpus() >= 2:
-            mid = text.find("\n", nl + 1 + (len(text) - nl - 1) // 2)
-            parts = [nl + 1, len(text) if mid < 0 else mid + 1, len(text)]
+    if len(text) - nl - 1 >= CSV_SPLIT_BYTES and helper_allowed():
+        mid = text.find("\n", nl + 1 + (len(text) - nl - 1) // 2)
+        parts = [nl + 1, len(text) if mid < 0 else mid + 1, len(text)]
     spans = list(zip(parts[:-1], parts[1:]))
-    counts = _on_threads([lambda a=a, b=b: count_rows(text, a, b) for a, b in spans])
+    counts = on_threads(lambda ab: count_rows(text, *ab), spans)
     rows = sum(counts)
     if rows * len(names) > len(text):  # each field takes a byte at least: not a well-formed table
         return None
     numeric = bytes(0 if n in _TEXT_COLUMNS else 1 for n in names)
     out = np.empty((len(names), rows))  # column after column: each column a contiguous row of out
     row0 = np.cumsum([0] + counts[:-1]).tolist()
-    got = _on_threads([lambda a=a, b=b, r=r: parse_csv_numbers(text, a, len(names), numeric, out, b, r)
-                       for (a, b), r in zip(spans, row0)])
+    got = on_threads(lambda abr: parse_csv_numbers(text, abr[0], len(names), numeric, out, abr[1], abr[2]),
+                     [(a, b, r) for (a, b), r in zip(spans, row0)])
     if got != counts:
         return None
     # a text column holds one text in each part (checked by the reader): the parts' first rows must agree
@@ -479,34 +452,6 @@ def _csv_columns_compiled(text: str) -> "tuple[dict[str, np.ndarray], dict[str, 
 
 #: a trajectory CSV of this many bytes or more is read in two halves at once (:func:`_csv_columns_compiled`)
 CSV_SPLIT_BYTES = 1 << 22
-
-
-def _on_threads(fns: list) -> list:
-    """The results of ``fns`` (GIL-free compiled calls), the first on this thread and the others on their own."""
-    if len(fns) == 1:
-        return [fns[0]()]
-    import threading
-
-    res: list = [None] * len(fns)
-    failed: list[BaseException] = []
-
-    def run(k: int) -> None:
-        try:
-            res[k] = fns[k]()
-        except BaseException as exc:  # noqa: BLE001 - raised on the caller's thread
-            failed.append(exc)
-
-    ts = [threading.Thread(target=run, args=(k,), daemon=True) for k in range(1, len(fns))]
-    for t in ts:
-        t.start()
-    try:
-        run(0)
-    finally:
-        for t in ts:
-            t.join()
-    if failed:
-        raise failed[0]
-    return res
 
 
 def _tool_from_columns(cols: dict[str, np.ndarray], source: str) -> dict[str, Any] | None:

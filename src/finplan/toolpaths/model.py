@@ -252,31 +252,11 @@ THREAD_MIN_POINTS = 50_000
 
 def _two_ways(fn: Any, n: int) -> list[Any]:
     """``[fn(3)]``, or ``fn(1)`` and ``fn(2)`` on this thread and a helper thread where there are many points and
-    :func:`finplan.sim.pages.helper_cpus` allows one (``fn`` releases the GIL; the two share no output)."""
-    if n >= THREAD_MIN_POINTS:
-        from ..sim.pages import helper_cpus
+    a helper thread is allowed (:mod:`finplan.threads`; ``fn`` releases the GIL, the two share no output)."""
+    from ..threads import helper_allowed, on_threads
 
-        if helper_cpus() >= 2:
-            import threading
-
-            out: list[Any] = [None, None]
-            err: list[BaseException] = []
-
-            def second() -> None:
-                try:
-                    out[1] = fn(2)
-                except BaseException as e:  # noqa: BLE001 - re-raised on the calling thread
-                    err.append(e)
-
-            t = threading.Thread(target=second)
-            t.start()
-            try:
-                out[0] = fn(1)
-            finally:
-                t.join()
-            if err:
-                raise err[0]
-            return out
+    if n >= THREAD_MIN_POINTS and helper_allowed():
+        return on_threads(fn, [1, 2])
     return [fn(3)]
 
 

@@ -39,6 +39,7 @@ import numpy as np
 
 from .._types import FloatArray
 from ..errors import PathError
+from ..threads import on_threads, row_pieces
 from ..tolerances import TOL
 from .orientation import _frame_columns, _shepperd, _travel_columns, qconj, qmul, quat_to_matrix, tool_quats
 
@@ -275,56 +276,15 @@ def _corner_tail(q: FloatArray, q_in: FloatArray, corners: Any, compiled: bool =
 KEEP_FRAMES = True
 #: samples from which the compiled frames run on two threads (where the process may use two CPUs)
 THREAD_MIN_SAMPLES = 50_000
-#: pieces the samples are cut into for two threads: each takes the next piece when done with one, so that a
-#: thread that gets no CPU (a busy machine) leaves its share to the other instead of keeping it waiting
-THREAD_PIECES = 8
 
 
 def _two_parts(n: int, corners: Any) -> list[tuple[int, int, int, int]]:
     """Sample ranges (i0, i1) with their first corners j0, j1 of the compiled passes: one, or
-    :data:`THREAD_PIECES` pieces where :func:`finplan.sim.pages.helper_cpus` allows a helper thread and the
+    :data:`finplan.threads.THREAD_PIECES` pieces where :func:`finplan.sim.pages.helper_cpus` allows a helper thread and the
     path is long."""
-    k = len(corners)
-    if n >= THREAD_MIN_SAMPLES:
-        from ..sim.pages import helper_cpus
-
-        if helper_cpus() >= 2:
-            cuts = [n * i // THREAD_PIECES for i in range(THREAD_PIECES + 1)]
-            js = [int(j) for j in np.searchsorted(corners, cuts[1:-1])]
-            js = [0, *js, k]
-            return [(cuts[i], cuts[i + 1], js[i], js[i + 1]) for i in range(THREAD_PIECES)]
-    return [(0, n, 0, k)]
-
-
-def _on_threads(fn: Any, parts: list[Any]) -> list[Any]:
-    """``fn(part)`` for each part, on this thread and one helper thread, each taking the next part not yet
-    taken; the results in the parts' order (an exception re-raised here)."""
-    if len(parts) == 1:
-        return [fn(parts[0])]
-    import itertools
-    import threading
-
-    out: list[Any] = [None] * len(parts)
-    err: list[BaseException] = []
-    take = itertools.count()  # next() is atomic under the GIL
-
-    def run() -> None:
-        try:
-            while not err:
-                i = next(take)
-                if i >= len(parts):
-                    return
-                out[i] = fn(parts[i])
-        except BaseException as e:  # noqa: BLE001 - re-raised on the calling thread
-            err.append(e)
-
-    helper = threading.Thread(target=run)
-    helper.start()
-    run()
-    helper.join()
-    if err:
-        raise err[0]
-    return out
+    pieces = row_pieces(n, THREAD_MIN_SAMPLES)
+    js = [0, *(int(j) for j in np.searchsorted(corners, [lo for lo, _ in pieces[1:]])), len(corners)]
+    return [(lo, hi, js[i], js[i + 1]) for i, (lo, hi) in enumerate(pieces)]
 
 
 def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple[FloatArray, ...] | None, th: float,
@@ -369,7 +329,7 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
         return st
 
     try:
-        if any(st >= 0 for st in _on_threads(transport, parts)):
+        if any(st >= 0 for st in on_threads(transport, parts)):
             return None
     except ValueError:  # corners not strictly inside and increasing: the numpy code's case
         return None
@@ -381,14 +341,14 @@ def _minimal_compiled(p: FloatArray, nrm: FloatArray, corners: Any, dcols: tuple
         np.sin(psi[a0:a1], out=sn[a0:a1])
         np.cos(psi[a0:a1], out=den[a0:a1])
 
-    _on_threads(trig, parts)
+    on_threads(trig, parts)
     cs = den
     q = np.empty((n, 4))
     q_in = np.empty((k, 4))
     if KEEP_FRAMES:
-        flips = _on_threads(lambda pt: _fg.frames_quats(frames, cs, sn, c64, n, pt[0], pt[1], pt[2], q, q_in), parts)
+        flips = on_threads(lambda pt: _fg.frames_quats(frames, cs, sn, c64, n, pt[0], pt[1], pt[2], q, q_in), parts)
     else:
-        flips = _on_threads(lambda pt: _fg.frames_quats_of(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad,
+        flips = on_threads(lambda pt: _fg.frames_quats_of(nrm, d0, d1, d2, p, c64, rot, TOL.angle_rad,
                                                            TOL.length_mm, cs, sn, pt[0], pt[1], pt[2], q, q_in),
                             parts)
     parity = 0

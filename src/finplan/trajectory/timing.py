@@ -804,23 +804,11 @@ THREAD_MIN_MOVES = 50_000
 
 
 def _pieces(fn: Any, m: int) -> list[Any]:
-    """``fn((lo, hi))`` over the pieces of range(m) of :func:`_move_halves` (on two threads where allowed)."""
-    from .spin import _on_threads
+    """``fn((lo, hi))`` over range(m), in pieces on two threads where there are :data:`THREAD_MIN_MOVES` or
+    more and a helper thread is allowed (:mod:`finplan.threads`)."""
+    from ..threads import on_threads, row_pieces
 
-    return _on_threads(fn, _move_halves(m))
-
-
-def _move_halves(m: int) -> list[tuple[int, int]]:
-    """[(0, m)], or the moves in :data:`finplan.trajectory.spin.THREAD_PIECES` pieces for two threads where
-    there are many and :func:`finplan.sim.pages.helper_cpus` allows a helper thread."""
-    if m >= THREAD_MIN_MOVES:
-        from ..sim.pages import helper_cpus
-        from .spin import THREAD_PIECES
-
-        if helper_cpus() >= 2:
-            cuts = [m * i // THREAD_PIECES for i in range(THREAD_PIECES + 1)]
-            return [(cuts[i], cuts[i + 1]) for i in range(THREAD_PIECES)]
-    return [(0, m)]
+    return on_threads(fn, row_pieces(m, THREAD_MIN_MOVES))
 
 
 def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v_in: FloatArray) -> PathTiming | None:
@@ -836,8 +824,6 @@ def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v_in: Flo
     _fg.sweep_trapezoid(v, h, float(a_max), vm, TOL.reach_rel, v, True)  # backward, in place
     vm2 = np.ascontiguousarray(v_max ** 2, dtype=float) if np.ndim(v_max) else np.array([v_max ** 2])
     ta, tv, td = np.empty(m), np.empty(m), np.empty(m)
-    from .spin import _on_threads
-
     def phases(part: tuple[int, int]) -> tuple[int, int]:
         a, b = part
         sl = slice(None) if len(vm) == 1 else slice(a, b)
@@ -845,7 +831,7 @@ def _blend_trapezoid_compiled(h: FloatArray, v_max: Any, a_max: float, v_in: Flo
         return _fg.trapezoid_phases(h[a:b], vm[sl], vm2[sl2], float(a_max), TOL.speed_change_rel, v[a:b + 1],
                                     ta[a:b], tv[a:b], td[a:b])
 
-    res = _on_threads(phases, _move_halves(m))
+    res = _pieces(phases, m)
     if any(bad >= 0 for bad, _ in res) or sum(k for _, k in res) == 0:
         return None  # numpy names the refused move (or keeps the first segment of a path that never moves)
     kept = sum(k for _, k in res)
