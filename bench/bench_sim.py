@@ -1,6 +1,6 @@
 """Benchmark of the simulated cell: compiled loop vs real time and vs the same loop in plain Python.
 
-    python bench/bench_sim.py [--quick] [--only cell|run] [--recipe NAME ...]
+    python bench/bench_sim.py [--quick] [--only cell|run] [--recipe NAME ...] [--repeat N]
 
 Prints ratios measured in this run (absolute times are noisy; ratios are the signal):
 
@@ -107,17 +107,19 @@ def main() -> None:
                     help="only sections 1-3 (the cell) or only section 4 (finplan run)")
     ap.add_argument("--recipe", action="append", default=None, metavar="NAME",
                     help="section 4: only the sim recipes whose file name contains NAME (repeatable)")
+    ap.add_argument("--repeat", type=int, default=2, metavar="N",
+                    help="section 2: timed calls of simulate() after the first, best kept (default 2)")
     args = ap.parse_args()
     if args.only == "run":
         end_to_end(args.quick, args.recipe)
         return
-    cell(args.quick)
+    cell(args.quick, max(1, args.repeat))
     if args.only is None:
         end_to_end(args.quick, args.recipe)
 
 
-def cell(q: bool) -> None:
-    """Sections 1-3."""
+def cell(q: bool, repeat: int = 2) -> None:
+    """Sections 1-3 (``repeat``: section 2's timed calls of simulate() after the first)."""
     print(f"numba: {K.HAVE_NUMBA}")
     t0 = time.perf_counter()
     time_loop(HEAVY, 0.01, repeat=1)          # compile or load from the on-disk cache
@@ -141,6 +143,8 @@ def cell(q: bool) -> None:
               f"the full loop costs {t_c / t_ref:.1f}x it")
 
     print("\n2. wall time against simulated duration (force loop alone; whole simulate() with removal and patch)")
+    print(f"   load average {os.getloadavg()[0]:.2f} (2-core machine shared with other jobs); best of {repeat} "
+          "calls after the first")
     print("   duration_s   loop_ms   loop_ratio   simulate_s")
     simulate(straight_pass(length_mm=15, feed_mm_s=15), dataclasses.replace(HEAVY, duration_s=1.0), None, 0)  # warm
     base = None
@@ -153,7 +157,7 @@ def cell(q: bool) -> None:
         simulate(traj, p, None, 0)   # the first call of this spec: what a command pays
         first = time.perf_counter() - t1
         ts, cs = first, time.process_time() - c1
-        for _ in range(2):
+        for _ in range(repeat):
             t1, c1 = time.perf_counter(), time.process_time()
             simulate(traj, p, None, 0)
             ts, cs = min(ts, time.perf_counter() - t1), min(cs, time.process_time() - c1)

@@ -163,11 +163,17 @@ class LoopInputs:
     sines: FloatArray      # (2, k) tracking sinusoids: 2 pi f [rad/s], phase [rad]
 
 
-def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | None = None) -> LoopInputs:
+def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | None = None,
+                early: Any = None) -> LoopInputs:
     """The constants from which the loop makes :func:`cell_inputs`' arrays, a block of steps at a time.
 
     The same random draws in the same order as :func:`cell_inputs` (wave phases, tracking sinusoids,
     vibration phase, then the sensor noise: the only per-step array left).
+
+    ``early(part, rng, noise_std)``: called with the constants (a LoopInputs without its three arrays:
+    ``t_s``, ``f_cmd`` and ``noise`` None), the generator and the noise's standard deviation before those
+    arrays are made; True if it started a thread that draws the noise from ``rng`` (the inputs' maker):
+    the LoopInputs' ``noise`` is then None.
     """
     rate = process.rate_hz
     dt = 1.0 / rate
@@ -177,6 +183,7 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
     G = np.zeros(K.N_G)
     gi = np.zeros(K.N_GI, dtype=np.int64)
     gi[K.GI_OMASK] = -1  # every made input kept for the whole run (a lean run sets the ring's mask)
+    gi[K.GI_PMASK] = -1
     tr_t = np.ascontiguousarray(traj.t_s, dtype=float)
     G[K.G_T0] = float(traj.t_s[0]) if traj.n else 0.0
     G[K.G_TLO], G[K.G_THI] = float(traj.t_s[0]), float(traj.t_s[-1])
@@ -213,20 +220,6 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
         G[K.G_VIB_PH] = rng.uniform(0, 2 * np.pi)
     else:
         rng.uniform()
-    # the same numbers as rng.normal(0.0, noise_n, n), drawn by a compiled loop (sim.noise), the last draws:
-    # on a helper thread (a long run, a second CPU) while this one makes the times and the force command
-    noise_n = process.sensor.noise_n
-    drawn = _NoiseDraw(rng, noise_n, n) if noise_n > 0 and n >= NOISE_THREAD_STEPS else None
-    t = np.arange(n, dtype=float)
-    t *= dt  # the same values as np.arange(n) * dt, without the integer array
-    # np.where(t >= step_s, force_n, force_start_n) without its mask: t increases, so the steps from the
-    # first at or after step_s on take force_n (the same values and dtype)
-    f_cmd = np.full(n, process.force_n, dtype=np.result_type(process.force_n, process.force_start_n))
-    f_cmd[:int(np.searchsorted(t, process.step_s, side="left"))] = process.force_start_n
-    if drawn is not None:
-        noise = drawn.result()
-    else:
-        noise = _noise.normal(rng, 0.0, noise_n, n) if noise_n > 0 else np.zeros(n)
     pl = process.payload
     tr_q = np.zeros((4, 1))
     if pl.mass_kg > 0:
@@ -236,6 +229,25 @@ def loop_inputs(traj: Any, process: ProcessSpec, seed: int, duration_s: float | 
         G[K.G_WEIGHT] = pl.mass_kg * 9.81
         gi[K.GI_PAYLOAD] = 2 if pl.compensate else 1
         G[K.G_PAYLOAD_C] = -pl.id_error_pct / 100.0
+    noise_n = process.sensor.noise_n
+    if early is not None and early(LoopInputs(n, None, None, None, G, gi, tr_t, tr_v, tr_q, sines), rng,
+                                   float(noise_n)):
+        drawn = False  # the noise drawn by early's thread, step by step (the generator is its from here)
+    else:  # the same numbers as rng.normal(0.0, noise_n, n), drawn by a compiled loop (sim.noise), the last
+        # draws: on a helper thread (a long run, a second CPU) while this one makes the times and the command
+        drawn = _NoiseDraw(rng, noise_n, n) if noise_n > 0 and n >= NOISE_THREAD_STEPS else None
+    t = np.arange(n, dtype=float)
+    t *= dt  # the same values as np.arange(n) * dt, without the integer array
+    # np.where(t >= step_s, force_n, force_start_n) without its mask: t increases, so the steps from the
+    # first at or after step_s on take force_n (the same values and dtype)
+    f_cmd = np.full(n, process.force_n, dtype=np.result_type(process.force_n, process.force_start_n))
+    f_cmd[:int(np.searchsorted(t, process.step_s, side="left"))] = process.force_start_n
+    if drawn is False:
+        noise = None
+    elif drawn is not None:
+        noise = drawn.result()
+    else:
+        noise = _noise.normal(rng, 0.0, noise_n, n) if noise_n > 0 else np.zeros(n)
     return LoopInputs(n, t, f_cmd, noise, G, gi, tr_t, tr_v, tr_q, sines)
 
 
@@ -399,6 +411,14 @@ def _diverged(process: ProcessSpec, resolved: dict[str, Any], P: np.ndarray, t_s
         f"the loop is unstable with these gains")
 
 
+#: the rows of the planned x, y and direction, kept in a ring by a lean run whose inputs are made beside the
+#: loop for a path work that gathers what it needs of them (``run_cell``'s ``beside`` with ``gather_plans``)
+PATH_ROWS = (K.O_X, K.O_Y, K.O_SPEED, K.O_DIRX, K.O_DIRY)
+#: False: those rows kept whole all the same
+PATH_RING = True
+#: CellRun's fields a lean run with its path rows in a ring makes again on first access (with RING_FIELDS)
+PATH_FIELDS = ("dir_xy", "speed_mm_s")
+
 #: CellRun's fields kept at the trace's rate only by a lean run (kernel.LEAN_ROWS, in that order)
 LEAN_FIELDS = ("force_meas_n", "z_cmd_mm", "z_mm", "drive", "notch_hz")
 #: CellRun's fields of the loop's made inputs that a lean run keeps in a ring only: the surface error (its
@@ -444,7 +464,7 @@ class LeanCellRun(CellRun):
         """Make every row of :data:`LEAN_FIELDS` and :data:`RING_FIELDS` at the control rate (the loop run
         again, in full)."""
         full = self._rerun()
-        for name in LEAN_FIELDS + RING_FIELDS:
+        for name in LEAN_FIELDS + RING_FIELDS + PATH_FIELDS:
             self.__dict__["_" + name] = getattr(full, name)
 
     def trace_rows(self, stride: int) -> "dict[str, FloatArray] | None":
@@ -454,19 +474,64 @@ class LeanCellRun(CellRun):
     def path_at(self, idx: np.ndarray) -> tuple[FloatArray, FloatArray]:
         if self._path is None or self.__dict__.get("_xy_mm") is not None:
             return super().path_at(idx)
-        xy = np.empty((len(idx), 2))  # the layout of xy_mm[idx, :2]
-        xy[:, 0] = self._path[0][idx]
-        xy[:, 1] = self._path[1][idx]
-        return xy, self.dir_xy[idx]
+        return _rows_path_at(self._path[0], self._path[1], self.dir_xy, idx)
 
 
-for _name in LEAN_FIELDS + RING_FIELDS:
+def _rows_path_at(x: FloatArray, y: FloatArray, dir_xy: FloatArray, idx: np.ndarray) -> tuple[FloatArray, FloatArray]:
+    """:meth:`LeanCellRun.path_at` from the planned x and y rows (n,) and the directions (n, 2)."""
+    xy = np.empty((len(idx), 2))  # the layout of xy_mm[idx, :2]
+    xy[:, 0] = x[idx]
+    xy[:, 1] = y[idx]
+    return xy, dir_xy[idx]
+
+
+class PathView:
+    """The path rows of a lean run as its inputs' maker leaves them, before the loop has ended: the times
+    ``t_s`` (n,), the path speed ``speed_mm_s`` (n,) and :meth:`path_at` (the run's own, the same values),
+    for work that needs the path only (:func:`run_cell`'s ``beside``)."""
+
+    def __init__(self, t_s: FloatArray, speed_mm_s: FloatArray, x: FloatArray, y: FloatArray, dir_xy: FloatArray,
+                 gi: np.ndarray, rows: bool = True) -> None:
+        self.t_s, self.speed_mm_s = t_s, speed_mm_s
+        self._x, self._y, self._dir, self._gi = x, y, dir_xy, gi
+        self.rows = rows  # False: x, y, speed, direction in a ring; only the gathered samples' middle steps
+        self.gathered: "list[tuple[int, int, np.ndarray, np.ndarray]]" = []  # (m, nb, x y dir (4, nb), v (nb,))
+        self.vmax_mm_s: "float | None" = None  # the largest speed (without the rows: the maker's)
+
+    def hold_direction(self) -> None:
+        """The steps before the first move take its direction (what the run does after the loop)."""
+        if not self.rows:
+            return
+        first = int(self._gi[K.GI_FIRST_MOVE])
+        if first > 0:
+            self._dir[:first] = self._dir[first]
+
+    def path_at(self, idx: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        if self.rows:
+            return _rows_path_at(self._x, self._y, self._dir, idx)
+        for m, nb, g, _ in self.gathered:  # the middle steps of a gathered grouping only
+            if len(idx) == nb and np.array_equal(idx, np.arange(nb) * m + m // 2):
+                return np.ascontiguousarray(g[0:2].T), np.ascontiguousarray(g[2:4].T)
+        raise LookupError("PathView.path_at: steps not gathered while the path was made")
+
+    def block_speeds(self, m: int, nb: int) -> "FloatArray | None":
+        """The mean path speed of each block of m steps (nb,), where the rows are whole or the maker
+        gathered that grouping (else None)."""
+        if self.rows:
+            return None
+        for gm, gnb, _, v in self.gathered:
+            if gm == m and gnb == nb:
+                return v
+        raise LookupError("PathView.block_speeds: a grouping not gathered while the path was made")
+
+
+for _name in LEAN_FIELDS + RING_FIELDS + PATH_FIELDS:
     setattr(LeanCellRun, _name, _lean_field(_name))
 del _name
 
 
 def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float | None = None,
-             python: bool = False, inputs: str = "loop", out_stride: int = 1) -> CellRun:
+             python: bool = False, inputs: str = "loop", out_stride: int = 1, beside: Any = None) -> CellRun:
     """Run the force loop of ``process`` along ``traj`` (a :class:`~finplan.trajectory.model.Trajectory`).
 
     ``python=True`` runs the plain-Python loop (slow; for checks and the benchmark).
@@ -475,11 +540,15 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
     the same values within a few hundred ulp, see :mod:`finplan.sim.kernel`; several times the loop's cost).
     ``out_stride`` > 1 (with ``inputs="loop"``): a lean run (:class:`LeanCellRun`), the rows of
     :data:`LEAN_FIELDS` kept at every ``out_stride``-th step only (the trace's), the same values.
+    ``beside(view)`` (a lean run): called with the run's :class:`PathView` on the thread that made the
+    loop's inputs, as soon as they are made, while the loop goes on, and maybe still after this returns
+    (only where they are made on a thread of their own: ``beside.claim()`` is then called first, on this
+    thread; ``beside(None)`` instead if the run failed).  It must not raise.
     Raises SimulationDivergedError if the loop goes unstable.
     """
     out_stride = int(out_stride)
     if out_stride > 1 and inputs == "loop":
-        return _run_lean(traj, process, seed, duration_s, python, out_stride)
+        return _run_lean(traj, process, seed, duration_s, python, out_stride, beside)
     resolved = check_process(process)
     icfg, P = build_config(process, resolved)
     status = np.full(2, -1, dtype=np.int64)
@@ -491,14 +560,12 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
         loop(icfg, P, f_cmd, inp["err"], inp["errdot"], inp["vib"], inp["noise"], inp["payload"], out, status)
         err, pts, speed, dir_xy = inp["err"], inp["pts"], inp["speed"], inp["dir_xy"]
     elif inputs == "loop":
+        status = np.full(K.N_STATUS_AHEAD, -1, dtype=np.int64)
         li = loop_inputs(traj, process, seed, duration_s)
         t_s, f_cmd = li.t_s, li.f_cmd
         out = np.empty((K.N_OUT, li.n))
-        gloop = K.gen_loop_py if python else K.gen_loop
-        none = np.zeros(1)
         with Prefault(out):  # out's pages made present by a second thread ahead of the loop (same values)
-            gloop(icfg, P, 1, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, f_cmd, none, none, none, li.noise,
-                  none, out, status)
+            _step_generating(icfg, P, li, out, status, python)
         err, speed = out[K.O_ERR], out[K.O_SPEED]
         pts = out[K.O_X:K.O_ZP + 1].T
         dir_xy = out[K.O_DIRX:K.O_DIRY + 1].T
@@ -517,6 +584,201 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
                    float(process.rate_hz), info)
 
 
+#: control steps of a run from which the loop's inputs are made on a helper thread beside it (where a second
+#: CPU may be used: :func:`finplan.sim.pages.helper_cpus`)
+AHEAD_THREAD_STEPS = 100_000
+#: how long the inputs' maker sleeps when it is a whole ring ahead of the loop [s]
+AHEAD_SLEEP_S = 0.0002
+
+
+def _step_generating(icfg: np.ndarray, P: np.ndarray, li: LoopInputs, out: np.ndarray, status: np.ndarray,
+                     python: bool, beside: Any = None) -> None:
+    """The force loop over ``li``'s steps making its inputs from the trajectory (``kernel.gen_loop``): the
+    loop makes them itself between its steps, or, for a long run where a second CPU may be used, a helper
+    thread makes them at the same time (:class:`_Ahead`, ``gen == 2``: the same calls, the same values)."""
+    none = np.zeros(1)
+    if not _ahead_wanted(python, li.n, status):
+        gloop = K.gen_loop_py if python else K.gen_loop
+        gloop(icfg, P, 1, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, li.f_cmd, none, none, none, li.noise,
+              none, out, status)
+        return
+    ahead = _Ahead(float(P[K.P_DT]), li, out, status, beside)
+    try:
+        _loop_beside(icfg, P, li, out, status, ahead)
+    finally:
+        ahead.join()
+
+
+def _ahead_wanted(python: bool, n: int, status: np.ndarray) -> bool:
+    """Whether a run of n steps has its inputs made on a thread of its own (:class:`_Ahead`)."""
+    if python or not K.HAVE_NUMBA or n < AHEAD_THREAD_STEPS or status.shape[0] < K.N_STATUS_AHEAD:
+        return False
+    from .pages import helper_cpus
+
+    return helper_cpus() >= 2
+
+
+def _loop_beside(icfg: np.ndarray, P: np.ndarray, li: LoopInputs, out: np.ndarray, status: np.ndarray,
+                 ahead: "_Ahead") -> None:
+    """The force loop reading its inputs from ``ahead``'s ring (``gen == 2``)."""
+    none = np.zeros(1)
+    ahead.arrays_ready(li)
+    K.gen_loop(icfg, P, 2, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, li.f_cmd, ahead.ib, none, none,
+               none, none, out, status)  # (the noise from the ring)
+
+
+class _Pool:
+    """Scratch float arrays kept for the next run (one of each length): a long run's 20 MB input ring made
+    present once, not at every run.  Thread-safe; a run finding none takes a new one."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self._lock = threading.Lock()
+        self._free: dict[int, np.ndarray] = {}
+
+    def take(self, n: int) -> np.ndarray:
+        with self._lock:
+            a = self._free.pop(int(n), None)
+        return a if a is not None else np.empty(int(n))
+
+    def give(self, a: np.ndarray) -> None:
+        with self._lock:
+            self._free = {a.shape[0]: a}  # the last length only: no more than one ring kept
+
+
+_RINGS = _Pool()
+
+_USLEEP: list = []
+
+
+def _usleep() -> int:
+    """libc's usleep's address (0 where none), looked up once."""
+    if not _USLEEP:
+        from .atomics import usleep_address
+
+        _USLEEP.append(usleep_address())
+    return _USLEEP[0]
+
+
+class _Ahead:
+    """The loop's inputs made on a thread of its own (``kernel.gen_ahead``), a ring of ``kernel.AHEAD_STEPS``
+    steps ahead of the loop at most; :meth:`join` waits for it and raises its error, if any."""
+
+    def __init__(self, dt: float, li: LoopInputs, out: np.ndarray, status: np.ndarray, beside: Any = None,
+                 rng: Any = None, noise_std: float = 0.0, trace: Any = None) -> None:
+        import threading
+
+        cap = int(K.AHEAD_STEPS)
+        if cap < K.GEN_BLOCK or cap & (cap - 1):
+            raise ValueError(f"kernel.AHEAD_STEPS must be a power of two of at least {K.GEN_BLOCK}, got {cap}")
+        while cap > K.GEN_BLOCK and cap // 2 >= li.n:  # a short run: a ring as long as the run will do
+            cap //= 2
+        self.ib = _RINGS.take(K.AHEAD_VALUES * cap)
+        # the noise: li.noise copied into the ring where it is made, else drawn from rng step by step
+        self._noise = (rng if rng is not None else np.random.default_rng(0), float(noise_std) if rng is not None
+                       else 0.0, li.noise if li.noise is not None else np.zeros(0))
+        self.status = status
+        self.beside = beside  # (fn, view): fn(view) once every input is made (and the view's times given)
+        self.trace = trace  # (trxy (2, n_t), stride): x and y kept at the trace's steps (path rows in a ring)
+        self._ready = threading.Event()
+        self._made = threading.Event()  # every input made (the ring no longer used)
+        self.exc: BaseException | None = None
+        status[K.SY_MADE:K.N_STATUS_AHEAD] = 0
+        status[K.SY_SLEEP] = _usleep()
+        li.gi[K.GI_FIRST_MOVE] = -1
+        self._thread = threading.Thread(target=self._run, args=(dt, li, out), name="finplan-inputs", daemon=True)
+        self._thread.start()
+
+    def _run(self, dt: float, li: LoopInputs, out: np.ndarray) -> None:
+        import time
+
+        status = self.status
+        try:
+            st = np.zeros(3, dtype=np.int64)
+            gst = np.empty(K.N_GST)
+            K.gen_init(gst)
+            ring = np.zeros((3, 2 * K.GEN_BLOCK))
+            gp, gath, gv, gbuf = np.zeros((0, 6), dtype=np.int64), np.zeros((0, 4, 1)), np.zeros((0, 1)), \
+                np.zeros((0, 1))
+            trxy, tstride, fdir = np.zeros((2, 1)), 0, np.array([0.0, 0.0, 0.0, -np.inf])
+            vmax = None
+            if self.trace is not None:  # the path rows in a ring: gather the samples' middle steps
+                trxy, tstride = self.trace
+                vmax = float(K.gen_speed_max(li.n, dt, li.G, li.tr_t, li.tr_v))
+                plans = self.beside[0].gather_plans(li.n, dt, vmax) if self.beside is not None else []
+                gp = np.array([[m, nb, 0, m // 2, 0, 0] for m, nb in plans], dtype=np.int64).reshape(-1, 6)
+                nbs = max([nb for _, nb in plans] + [1])
+                gath = np.empty((len(plans), 4, nbs))
+                gv = np.empty((len(plans), nbs))
+                gbuf = np.empty((len(plans), max([m for m, _ in plans] + [1])))
+            while not K.gen_ahead(st, li.n, dt, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, gst, out, ring,
+                                  self.ib, status, *self._noise, gp, gath, gv, gbuf, trxy, tstride, fdir):
+                if status[K.SY_STOP] != 0:
+                    break
+                time.sleep(AHEAD_SLEEP_S)  # a whole ring ahead: the loop reads on meanwhile
+            if vmax is not None and self.beside is not None:
+                self._gathered(li, vmax, gp, gath, gv, fdir)
+        except BaseException as exc:  # raised by join(); the loop stops waiting
+            self.exc = exc
+            status[K.SY_FAIL] = 1  # the waiting loop stops (it reads the flag with acquire loads)
+            self._made.set()
+            if self.beside is not None:
+                self.beside[0](None)
+            return
+        if self.beside is not None:
+            self.beside[1].hold_direction()
+        self._made.set()
+        if self.beside is None:
+            return
+        fn, view = self.beside
+        self._ready.wait()
+        if view.t_s is None or status[K.SY_FAIL] != 0 or (status[K.SY_STOP] != 0 and status[0] >= 0):
+            fn(None)  # no run to work for (it failed or diverged)
+            return
+        fn(view)  # (its errors are its own: see run_cell's beside)
+
+    def _gathered(self, li: LoopInputs, vmax: float, gp: np.ndarray, gath: np.ndarray, gv: np.ndarray,
+                  fdir: np.ndarray) -> None:
+        """The gathered middle steps and block speeds given to the view, if the speed they were chosen by
+        is the largest made (else none: the path work is then done after the run, from its full rows made
+        again)."""
+        view = self.beside[1]
+        view.vmax_mm_s = float(fdir[3])
+        if li.n == 0 or float(fdir[3]) != vmax:
+            return
+        first = int(li.gi[K.GI_FIRST_MOVE])
+        for p in range(gp.shape[0]):
+            m, nb = int(gp[p, 0]), int(gp[p, 1])
+            if int(gp[p, 2]) != nb or int(gp[p, 4]) != nb:
+                return
+            g = gath[p, :, :nb]
+            if first > 0 and fdir[0] == 1.0:  # the steps before the first move take its direction
+                b = 0
+                while b < nb and b * m + m // 2 < first:
+                    g[2, b] = fdir[1]
+                    g[3, b] = fdir[2]
+                    b += 1
+            view.gathered.append((m, nb, g, gv[p, :nb]))
+
+    def arrays_ready(self, li: LoopInputs) -> None:
+        """The run's arrays are made (the view's times given): the path work may start once the inputs are."""
+        if self.beside is not None and self.beside[1].t_s is None:
+            self.beside[1].t_s = li.t_s
+        self._ready.set()
+
+    def join(self) -> None:
+        """Wait until every input is made (the path work, if any, goes on) and raise the maker's error."""
+        self.status[K.SY_STOP] = 1  # (the loop has already said so, unless it failed)
+        self._ready.set()
+        self._made.wait()
+        if self.ib is not None:
+            _RINGS.give(self.ib)
+            self.ib = None
+        if self.exc is not None:
+            raise self.exc
+
+
 class _Rerun:
     """The full run of a lean one's inputs (a plain object: a LeanCellRun pickles as a CellRun does)."""
 
@@ -529,39 +791,82 @@ class _Rerun:
 
 
 def _run_lean(traj: Any, process: ProcessSpec, seed: int, duration_s: float | None, python: bool,
-              stride: int) -> LeanCellRun:
+              stride: int, beside: Any = None) -> LeanCellRun:
     """:func:`run_cell` keeping only what :func:`finplan.sim.engine.simulate` needs (:class:`LeanCellRun`)."""
     resolved = check_process(process)
     icfg, P = build_config(process, resolved)
     icfg[K.I_OUT_STRIDE] = stride
-    status = np.full(2, -1, dtype=np.int64)
-    li = loop_inputs(traj, process, seed, duration_s)
-    li.gi[K.GI_OMASK] = K.RING_MASK  # the planned z and the surface error in a ring
+    status = np.full(K.N_STATUS_AHEAD, -1, dtype=np.int64)
+    box: dict[str, Any] = {}
+
+    def early(part: LoopInputs, rng: Any, noise_std: float) -> bool:
+        # the constants made: the output, and, for a long run on two CPUs, the inputs' maker started now,
+        # while this thread draws the noise and makes the times and the force command
+        part.gi[K.GI_OMASK] = K.RING_MASK  # the planned z and the surface error in a ring
+        n = part.n
+        n_t = -(-n // stride)  # the steps 0, stride, 2 stride, ...
+        ahead = _ahead_wanted(python, n, status) and 0.0 <= noise_std < math.inf
+        # beside a path work that says which samples it needs: the planned x, y and direction in a ring too
+        ring_path = ahead and beside is not None and hasattr(beside, "gather_plans") and PATH_RING
+        keep = {r: n_t for r in K.LEAN_ROWS + (K.O_TERR,)}
+        keep.update({r: K.RING_MASK + 1 for r in K.RING_ROWS + (PATH_ROWS if ring_path else ())})
+        box["lens"] = [min(n, keep.get(r, n)) for r in range(K.N_OUT_RING)]
+        out = box["out"] = np.empty((K.N_OUT_RING, n))  # the pages past what a row keeps are never touched
+        if not ahead:
+            return False
+        if ring_path:
+            part.gi[K.GI_PMASK] = K.RING_MASK
+            box["trxy"] = np.empty((2, n_t))
+        if not ring_path:  # (with the path rows in a ring only the loop's own rows are left: the loop, which
+            # waits for its inputs now and then, faults them in itself; a third thread would take CPU from the
+            # maker, the slower of the two)
+            pf = box["prefault"] = Prefault(out, box["lens"])
+            pf.__enter__()
+        side = None
+        if beside is not None:
+            beside.claim()
+            side = (beside, PathView(None, out[K.O_SPEED], out[K.O_X], out[K.O_Y], out[K.O_DIRX:K.O_DIRY + 1].T,
+                                     part.gi, rows=not ring_path))
+        box["ahead"] = _Ahead(float(P[K.P_DT]), part, out, status, side, rng, noise_std,
+                              (box["trxy"], stride) if ring_path else None)
+        return True
+
+    ahead = None
+    try:
+        li = loop_inputs(traj, process, seed, duration_s, early=early)
+        out = box["out"]
+        ahead = box.get("ahead")
+        if ahead is None:
+            with Prefault(out, box["lens"]):
+                _step_generating(icfg, P, li, out, status, python)
+        else:
+            _loop_beside(icfg, P, li, out, status, ahead)
+    finally:
+        if box.get("ahead") is not None:
+            box["ahead"].join()
+        if box.get("prefault") is not None:
+            box["prefault"].__exit__(None, None, None)
     n = li.n
-    n_t = -(-n // stride)  # the steps 0, stride, 2 stride, ...
-    out = np.empty((K.N_OUT_RING, n))  # the pages past what a row keeps are never touched
-    keep = {r: n_t for r in K.LEAN_ROWS + (K.O_TERR,)}
-    keep.update({r: K.RING_MASK + 1 for r in K.RING_ROWS})
-    lens = [min(n, keep.get(r, n)) for r in range(K.N_OUT_RING)]
-    gloop = K.gen_loop_py if python else K.gen_loop
-    none = np.zeros(1)
-    with Prefault(out, lens):
-        gloop(icfg, P, 1, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, li.f_cmd, none, none, none, li.noise,
-              none, out, status)
+    n_t = -(-n // stride)
     if status[0] >= 0:  # the error names the first bad step of the full-rate rows: run again in full
         run_cell(traj, process, seed, duration_s, python=python)
         raise _diverged(process, resolved, P, li.t_s, out, int(status[0]))  # pragma: no cover - raised above
-    dir_xy = out[K.O_DIRX:K.O_DIRY + 1].T
-    first = int(li.gi[K.GI_FIRST_MOVE])
-    if first > 0:  # the steps before the first move take its direction (cell_inputs' hold)
-        dir_xy[:first] = dir_xy[first]
     info = {"gains": resolved["gains"], "actuator_params": resolved["actuator_params"],
             "max_force_n": resolved["max_force_n"], "k_hat_n_mm": float(P[K.P_K_HAT]),
             "m_hat_kg": float(P[K.P_M_HAT])}
     lean = {name: out[row, :n_t] for name, row in zip(LEAN_FIELDS, K.LEAN_ROWS)}
-    lean.update(x_mm=out[K.O_X, ::stride], y_mm=out[K.O_Y, ::stride], surface_err_mm=out[K.O_TERR, :n_t])
-
+    lean["surface_err_mm"] = out[K.O_TERR, :n_t]
     rerun = _Rerun(traj, process, seed, duration_s, python)
+    if "trxy" in box:  # the path rows were a ring: x and y at the trace's steps; the rest made again if asked
+        lean.update(x_mm=box["trxy"][0], y_mm=box["trxy"][1])
+        return LeanCellRun(li.t_s, out[K.O_FORCE], None, out[K.O_EST], li.f_cmd, None, None, None, None,
+                           None, None, None, None, float(process.rate_hz), info,
+                           stride=stride, lean=lean, rerun=rerun, path=None)
+    dir_xy = out[K.O_DIRX:K.O_DIRY + 1].T
+    first = int(li.gi[K.GI_FIRST_MOVE])
+    if first > 0:  # the steps before the first move take its direction (cell_inputs' hold)
+        dir_xy[:first] = dir_xy[first]
+    lean.update(x_mm=out[K.O_X, ::stride], y_mm=out[K.O_Y, ::stride])
     return LeanCellRun(li.t_s, out[K.O_FORCE], None, out[K.O_EST], li.f_cmd, None, None, None, None,
                        None, None, out[K.O_SPEED], dir_xy, float(process.rate_hz), info,
                        stride=stride, lean=lean, rerun=rerun, path=(out[K.O_X], out[K.O_Y]))

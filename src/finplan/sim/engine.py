@@ -21,7 +21,8 @@ from ..errors import InputError, ProjectionError
 from ..tolerances import TOL
 from . import metrics as M
 from .cell import LEAN_FIELDS, CellRun, LeanCellRun, run_cell
-from .removal import RemovalMap, footprint_of, removal_along_path, removal_map, removal_samples
+from .removal import (RemovalMap, footprint_of, map_plan, removal_along_path, removal_map, removal_map_on,
+                      removal_samples, sample_plan)
 from .roughness import PatchResult, patch_sample_s, process_patch
 from .spec import ProcessSpec
 
@@ -159,17 +160,21 @@ def _simulate(trajectory: Any, process: ProcessSpec | None, tool: Any, seed: int
     s_cell, s_patch = (int(s.generate_state(1)[0]) for s in ss.spawn(2))
     # a lean run: the rows only the trace needs (sensor signal, z command and position, drive, notch) kept at
     # the trace's rate (the run's other rows, and these in full when asked for, are the same bits)
+    fp = footprint_of(tool)
+    rm = process.removal
+    # what needs the path only (the removal samples' points, speeds and directions, the map's grid and the
+    # footprint's spectrum, the patch's centre): made by the thread that made the loop's inputs, once they
+    # are made, while the loop goes on (where they are made on a thread of their own; else below)
+    pre = _PathWork(trajectory, fp, rm, roughness)
     run = run_cell(trajectory, process, s_cell, duration_s, python=python,
-                   out_stride=trace_step(process.rate_hz, process.trace_hz))
+                   out_stride=trace_step(process.rate_hz, process.trace_hz), beside=pre)
 
     # the removal map over the path: on a helper thread where a second CPU may be used (its FFTs and numpy's
     # passes run without the GIL), while this one takes the force statistics and the roughness patch (the
     # same values either way: each stage reads the run and writes only its own arrays)
-    fp = footprint_of(tool)
-    rm = process.removal
-    stage = _Stage(_removal_stage, run, trajectory, fp, rm, threaded=len(run.t_s) >= STAGE_THREAD_STEPS)
+    stage = _Stage(_removal_stage, run, trajectory, fp, rm, pre, threaded=len(run.t_s) >= STAGE_THREAD_STEPS)
     try:
-        summary, patch = _force_and_patch(run, trajectory, process, fp, rm, s_patch, roughness)
+        summary, patch = _force_and_patch(run, trajectory, process, fp, rm, s_patch, roughness, pre)
     except BaseException:
         stage.join()
         raise
@@ -225,38 +230,127 @@ class _Stage:
         return self._out
 
 
-def _removal_stage(run: CellRun, trajectory: Any, fp: Any, rm: Any) -> tuple[RemovalMap, np.ndarray]:
-    """The removal map over the path and the removal depth along it (:func:`simulate`'s removal figures)."""
-    samples = removal_samples(run.t_s, run.force_n, None, run.speed_mm_s, None, fp.diameter_mm,
-                              rm.spindle_rpm, step_mm=max(min(rm.map_cell_mm, fp.sigma_mm / 4.0), 0.02),
-                              path_at=run.path_at)
-    rmap = removal_map(samples, fp, rm.preston_mm2_n, rm.map_cell_mm)
+def _map_step_mm(fp: Any, rm: Any) -> float:
+    """The removal map's samples' longest travel [mm]."""
+    return max(min(rm.map_cell_mm, fp.sigma_mm / 4.0), 0.02)
+
+
+def _patch_step_mm(fp: Any, rm: Any) -> float:
+    """The roughness patch's samples' longest travel [mm]."""
+    return max(min(fp.sigma_mm / 10.0, 0.1), rm.resolution_um / 1000.0)
+
+
+class _PathWork:
+    """The part of the removal and patch stages that needs the path only, made from a lean run's
+    :class:`~finplan.sim.cell.PathView` on the thread that made the loop's inputs (``run_cell``'s
+    ``beside``), the removal's part first; :meth:`removal` and :meth:`patch` wait for their part (None:
+    not made, the stage makes it itself, the same values)."""
+
+    def __init__(self, trajectory: Any, fp: Any, rm: Any, roughness: bool) -> None:
+        import threading
+
+        self.args = (trajectory, fp, rm, roughness)
+        self.claimed = False
+        self._parts: dict[str, Any] = {}
+        self._events = {"removal": threading.Event(), "patch": threading.Event()}
+
+    def claim(self) -> None:
+        """Taken by the inputs' thread: the parts will come (or None)."""
+        self.claimed = True
+
+    def gather_plans(self, n: int, dt: float, vmax_mm_s: float) -> list[tuple[int, int]]:
+        """The groupings (m, nb) whose samples' middle steps :meth:`__call__` will ask the view for, for a run
+        of n steps of dt [s] whose path speed peaks at ``vmax_mm_s`` (the removal's, then the patch's)."""
+        from .removal import sample_grouping
+
+        trajectory, fp, rm, roughness = self.args
+        plans = [sample_grouping(n, dt, vmax_mm_s, _map_step_mm(fp, rm))]
+        if roughness:
+            v_top = float(np.max(trajectory.feed_mm_s))
+            plans.append(sample_grouping(n, dt, vmax_mm_s, _patch_step_mm(fp, rm),
+                                         patch_sample_s(rm, fp.diameter_mm, v_top)))
+        return plans
+
+    def _wait(self, name: str) -> Any:
+        if not self.claimed:
+            return None
+        self._events[name].wait()
+        return self._parts.get(name)
+
+    def removal(self) -> "tuple[Any, Any] | None":
+        """(the removal samples' :class:`~finplan.sim.removal.SamplePlan`, the map's MapPlan), or None."""
+        return self._wait("removal")
+
+    def patch(self) -> "tuple[Any, Any] | None":
+        """(the patch's centre, its samples' SamplePlan), or None."""
+        return self._wait("patch")
+
+    def __call__(self, view: Any) -> None:
+        try:
+            if view is not None:
+                self._make(view)
+        except Exception:  # noqa: BLE001 - the stages make what is missing themselves (and raise its error)
+            pass
+        finally:
+            for ev in self._events.values():
+                ev.set()
+
+    def _make(self, view: Any) -> None:
+        trajectory, fp, rm, roughness = self.args
+        if view.rows:
+            vmax = float(np.max(view.speed_mm_s)) if len(view.t_s) else 0.0
+            speed = view.speed_mm_s
+        else:  # the speed row was a ring: the maker's largest speed and block means
+            vmax, speed = float(view.vmax_mm_s), None
+        plan = sample_plan(view.t_s, None, speed, None, fp.diameter_mm, rm.spindle_rpm,
+                           step_mm=_map_step_mm(fp, rm), path_at=view.path_at, vmax_mm_s=vmax,
+                           block_speeds=view.block_speeds)
+        self._parts["removal"] = (plan, map_plan(plan, fp, rm.map_cell_mm))
+        self._events["removal"].set()
+        if roughness:
+            center = rm.patch_center_mm or _patch_center(trajectory)
+            v_top = float(np.max(trajectory.feed_mm_s))
+            self._parts["patch"] = (center, sample_plan(
+                view.t_s, None, speed, None, fp.diameter_mm, rm.spindle_rpm, step_mm=_patch_step_mm(fp, rm),
+                max_dt_s=patch_sample_s(rm, fp.diameter_mm, v_top), path_at=view.path_at, vmax_mm_s=vmax,
+                block_speeds=view.block_speeds))
+
+
+def _removal_stage(run: CellRun, trajectory: Any, fp: Any, rm: Any,
+                   pre: "_PathWork | None" = None) -> tuple[RemovalMap, np.ndarray]:
+    """The removal map over the path and the removal depth along it (:func:`simulate`'s removal figures);
+    ``pre`` : the path's part made beforehand, if any (the same values)."""
+    part = pre.removal() if pre is not None else None
+    if part is not None:
+        samples = part[0].samples(run.force_n)
+        rmap = removal_map_on(part[1], samples, rm.preston_mm2_n)
+    else:
+        samples = removal_samples(run.t_s, run.force_n, None, run.speed_mm_s, None, fp.diameter_mm,
+                                  rm.spindle_rpm, step_mm=_map_step_mm(fp, rm), path_at=run.path_at)
+        rmap = removal_map(samples, fp, rm.preston_mm2_n, rm.map_cell_mm)
     depth = removal_along_path(rmap, trajectory.points_mm, trajectory.s_mm, margin_mm=fp.radius_mm)
     return rmap, depth
 
 
 def _force_and_patch(run: CellRun, trajectory: Any, process: ProcessSpec, fp: Any, rm: Any, s_patch: int,
-                     roughness: bool) -> tuple[dict[str, float], PatchResult | None]:
+                     roughness: bool, pre: "_PathWork | None" = None) -> tuple[dict[str, float], PatchResult | None]:
     """The summary's force, step and roughness figures (the removal figures NaN until the map is made), and
     the roughness patch (None without ``roughness``)."""
     t, f, cmd = run.t_s, run.force_n, run.force_cmd_n
-    sm = M.step_metrics(t, f, cmd, process.step_s)
-    t_contact = sm.t_contact_s
-    if math.isnan(t_contact):
-        t_contact = process.step_s + 0.1 * (t[-1] - process.step_s)
-    t_contact += process.settle_s
-    mask = _contact_steps(t, cmd, t_contact)
-    stats = M.force_stats(f, cmd, mask)
-    est_err = run.force_est_n[mask] - f[mask]
-    np.abs(est_err, out=est_err)
+    sm, t_contact, stats, est_mae, est_max = _force_figures(t, f, cmd, run.force_est_n, process)
 
     patch = None
     if roughness:
-        center = rm.patch_center_mm or _patch_center(trajectory)
-        v_top = float(np.max(trajectory.feed_mm_s))  # at least the path speed of every step (interpolated)
-        psamples = removal_samples(t, f, None, run.speed_mm_s, None, fp.diameter_mm, rm.spindle_rpm,
-                                   step_mm=max(min(fp.sigma_mm / 10.0, 0.1), rm.resolution_um / 1000.0),
-                                   max_dt_s=patch_sample_s(rm, fp.diameter_mm, v_top), path_at=run.path_at)
+        part = pre.patch() if pre is not None else None
+        if part is not None:
+            center = part[0]
+            psamples = part[1].samples(f)
+        else:
+            center = rm.patch_center_mm or _patch_center(trajectory)
+            v_top = float(np.max(trajectory.feed_mm_s))  # at least the path speed of every step (interpolated)
+            psamples = removal_samples(t, f, None, run.speed_mm_s, None, fp.diameter_mm, rm.spindle_rpm,
+                                       step_mm=_patch_step_mm(fp, rm),
+                                       max_dt_s=patch_sample_s(rm, fp.diameter_mm, v_top), path_at=run.path_at)
         patch = process_patch(psamples, fp, rm, center, np.random.default_rng(s_patch))
         if rm.patch_center_mm is not None and patch.passes == 0:
             raise InputError(f"process.removal.patch_center_mm: the trajectory never passes over the roughness "
@@ -276,13 +370,74 @@ def _force_and_patch(run: CellRun, trajectory: Any, process: ProcessSpec, fp: An
         "sq_after_um": patch.sq_after_um if patch else nan,
         "ra_x_um": patch.ra_x_um if patch else nan, "ra_y_um": patch.ra_y_um if patch else nan,
         "patch_passes": float(patch.passes) if patch else nan,
-        "est_mae_n": float(np.mean(est_err)) if est_err.size else nan,
-        "est_max_abs_error_n": float(np.max(est_err)) if est_err.size else nan,
+        "est_mae_n": est_mae, "est_max_abs_error_n": est_max,
         "contact_start_s": float(t_contact),
         "force_limit_n": float(run.info["max_force_n"]),
         "rate_hz": float(run.rate_hz), "steps": float(len(t)),
     }
     return summary, patch
+
+
+def _force_figures(t: np.ndarray, f: np.ndarray, cmd: np.ndarray, est: np.ndarray, process: ProcessSpec,
+                   compiled: bool = True) -> tuple[M.StepMetrics, float, dict[str, float], float, float]:
+    """The step figures, the start of the contact phase [s], the force statistics over it and the mean and
+    largest |estimate - force| over it [N]: by two compiled passes (:func:`finplan.sim.reduce.step_figures`,
+    :func:`~finplan.sim.reduce.contact_stats`, the same bits), or by numpy (``compiled=False``, the
+    reference, and wherever the compiled passes do not vouch for numpy's bits)."""
+    from . import reduce as R
+
+    fast = compiled and R.HAVE_NUMBA and all(
+        isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1 and a.flags.c_contiguous
+        and a.shape == t.shape for a in (t, f, cmd, est))
+    sm = _step_figures(t, f, cmd, process.step_s) if fast else M.step_metrics(t, f, cmd, process.step_s)
+    t_contact = sm.t_contact_s
+    if math.isnan(t_contact):
+        t_contact = process.step_s + 0.1 * (t[-1] - process.step_s)
+    t_contact += process.settle_s
+    if fast:
+        i = int(np.searchsorted(t, t_contact, side="left"))
+        o = np.empty(5)
+        if i < len(t) and R.contact_stats(f, cmd, est, i, o):
+            fc = f[i:]
+            stats = {"force_mean_n": float(o[0]), "force_std_n": float(o[1]),
+                     "force_pp_n": float(np.max(fc) - np.min(fc)), "force_max_abs_error_n": float(o[2])}
+            return sm, float(t_contact), stats, float(o[3]), float(o[4])
+    mask = _contact_steps(t, cmd, t_contact)
+    stats = M.force_stats(f, cmd, mask)
+    est_err = est[mask] - f[mask]
+    np.abs(est_err, out=est_err)
+    nan = math.nan
+    return (sm, float(t_contact), stats, float(np.mean(est_err)) if est_err.size else nan,
+            float(np.max(est_err)) if est_err.size else nan)
+
+
+def _step_figures(t: np.ndarray, f: np.ndarray, cmd: np.ndarray, step_s: float) -> M.StepMetrics:
+    """:func:`finplan.sim.metrics.step_metrics` (the same bits) without its arrays: the crossings searched
+    by a compiled loop up to the last one, the tail's mean by numpy's pairwise sum compiled, the largest
+    y = (f - f0) / step from the largest (or, for a negative step, the smallest) force (y is monotonic in
+    the force, rounding included)."""
+    from . import reduce as R
+
+    nan = math.nan
+    n = len(t)
+    i0 = int(np.searchsorted(t, step_s - TOL.time_s))
+    if i0 >= n - 1:
+        return M.StepMetrics(nan, nan, nan, nan, nan, nan)
+    f0 = float(f[max(i0 - 1, 0)]) if i0 > 0 else 0.0
+    target = float(cmd[-1])
+    step = target - f0
+    lo = int(0.8 * n)
+    offset = float(R.tail_mean(f, lo) - target) if n - lo > 0 else nan
+    if abs(step) < TOL.force_n:
+        return M.StepMetrics(nan, nan, nan, 0.0, offset, float(t[i0]))
+    o = np.empty(3)
+    R.step_crossings(t, f, i0, f0, step, o)
+    delay, t10, t90 = float(o[0]), float(o[1]), float(o[2])
+    rise = t90 - t10
+    fx = np.max(f[i0:]) if step > 0 else np.min(f[i0:])
+    ymax = (fx - f0) / step
+    over = max(0.0, float(ymax) - 1.0) * 100.0
+    return M.StepMetrics(delay, rise, delay + rise, over, offset, float(t[i0]) + t90 if not math.isnan(t90) else nan)
 
 
 def trace_step(rate_hz: float, trace_hz: float | None) -> int:

@@ -21,6 +21,7 @@ import numpy as np
 from ..control import controllers as _c
 from ..control import estimators as _e
 from ..control import filters as _f
+from .atomics import call_sleep, load_acquire, store_release
 
 # --- integer configuration: icfg[...] ---------------------------------------------------
 I_CTRL, I_EST, I_ACT, I_IDEAL, I_SUB, I_LOOP_N, I_SENS_N, I_DELAY_N, I_NF = range(9)
@@ -66,7 +67,11 @@ GI_NTRACK, GI_VIB, GI_PAYLOAD, GI_FIRST_MOVE = range(4)
 #: RING_MASK: column k & RING_MASK, a ring the loop reads the error back from, its trace samples copied to
 #: row O_TERR at the output stride)
 GI_OMASK = 4
-N_GI = 5
+#: gi[GI_PMASK]: the same for the planned x and y, the path speed and the travel direction (rows O_X, O_Y,
+#: O_SPEED, O_DIRX, O_DIRY):
+#: -1 the whole run, RING_MASK a ring (the maker beside the loop then gathers what the run needs of them)
+GI_PMASK = 5
+N_GI = 6
 
 #: signals checked for divergence, in the order they are reported
 DIVERGED_SIGNALS = ("force_n", "z_mm", "force_est_n", "drive")
@@ -362,6 +367,7 @@ def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
     two_pi = G[G_TWO_PI]
     pay_mode = gi[GI_PAYLOAD]
     om = gi[GI_OMASK]  # the planned z and the surface error: -1 column k; RING_MASK a ring
+    pm = gi[GI_PMASK]  # the planned x, y and the direction: the same
     j = int(gst[GS_J])
     for k in range(k0, k1):
         tt = k * dt + t0
@@ -376,10 +382,10 @@ def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
                 gst[GS_SLOPE + r] = gen_slope(tr_t, tr_v, r, j)
         x = gen_interp(tt, tr_t, tr_v, 0, j, gst[GS_SLOPE])
         y = gen_interp(tt, tr_t, tr_v, 1, j, gst[GS_SLOPE + 1])
-        out[O_X, k] = x
-        out[O_Y, k] = y
+        out[O_X, k & pm] = x
+        out[O_Y, k & pm] = y
         out[O_ZP, k & om] = gen_interp(tt, tr_t, tr_v, 2, j, gst[GS_SLOPE + 2])
-        out[O_SPEED, k] = gen_interp(tt, tr_t, tr_v, 3, j, gst[GS_SLOPE + 3])
+        out[O_SPEED, k & pm] = gen_interp(tt, tr_t, tr_v, 3, j, gst[GS_SLOPE + 3])
         out[O_ERR, k & om] = (G[G_OFFSET] + G[G_TAN_TILT] * (x - G[G_XC])
                          + G[G_WAVE_HALF] * (anchored_sin(two_pi * x / G[G_LAM] + G[G_PH0], gst, GS_WAVE_X)
                                              + anchored_sin(two_pi * y / G[G_LAM] + G[G_PH1], gst, GS_WAVE_Y)))
@@ -408,17 +414,268 @@ def gen_chunk(k0, k1, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring):
         kp = k - 1 if k > 0 else 0
         kn = k + 1 if k + 1 < n else k
         ring[2, k & RING_MASK] = gen_rate(k, n, out[O_ERR, kp & om], out[O_ERR, k & om], out[O_ERR, kn & om], dt)
-        ddx, ddy, moving = gen_dir(k, n, out[O_X, kp], out[O_Y, kp], out[O_X, k], out[O_Y, k],
-                                   out[O_X, kn], out[O_Y, kn], null, tiny)
+        ddx, ddy, moving = gen_dir(k, n, out[O_X, kp & pm], out[O_Y, kp & pm], out[O_X, k & pm], out[O_Y, k & pm],
+                                   out[O_X, kn & pm], out[O_Y, kn & pm], null, tiny)
         if moving == 1:
             if gi[GI_FIRST_MOVE] < 0:
                 gi[GI_FIRST_MOVE] = k
             last_dx = ddx
             last_dy = ddy
-        out[O_DIRX, k] = last_dx
-        out[O_DIRY, k] = last_dy
+        out[O_DIRX, k & pm] = last_dx
+        out[O_DIRY, k & pm] = last_dy
     gst[GS_DIR_X] = last_dx
     gst[GS_DIR_Y] = last_dy
+
+
+#: the inputs' ring between :func:`gen_ahead` on a thread of its own and the force loop (``gen == 2``):
+#: steps it holds at most (a power of two; AHEAD_VALUES a step; 10 MB):
+#: long enough that the maker, faster than the loop, ends well before it on a run of a few minutes, its
+#: thread then free for the work that needs the path only (``run_cell``'s ``beside``)
+AHEAD_STEPS = 1 << 18
+#: values a step in that ring: the surface error, its rate, the vibration and payload forces, the sensor noise
+AHEAD_VALUES = 5
+#: status[...] of a loop with its inputs made on another thread (status then has N_STATUS_AHEAD elements):
+#: the steps whose inputs are made (the maker's release store), the steps the loop has read (the loop's,
+#: every AHEAD_READ_EVERY steps), 1 once the loop has ended (the maker stops), 1 if the maker failed
+SY_MADE, SY_READ, SY_STOP, SY_FAIL = 2, 3, 4, 5
+#: status[SY_SLEEP]: the address of libc's usleep (0: none), which the loop calls after AHEAD_SPINS reads of
+#: the count in vain (for AHEAD_NAP_US each time), so that it does not hold a CPU the maker may need
+SY_SLEEP = 6
+N_STATUS_AHEAD = 7
+AHEAD_READ_EVERY = 1024
+AHEAD_SPINS = 256
+AHEAD_NAP_US = 20
+
+
+#: numpy's pairwise-sum block (finplan.sim.reduce.PW_BLOCK)
+PW_BLOCK = 128
+
+
+def pw_leaf(a, lo, n):
+    """numpy's pairwise sum of a[lo:lo+n] for n <= PW_BLOCK (eight running sums; :func:`finplan.sim.reduce._pw`)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0 = a[lo]
+    r1 = a[lo + 1]
+    r2 = a[lo + 2]
+    r3 = a[lo + 3]
+    r4 = a[lo + 4]
+    r5 = a[lo + 5]
+    r6 = a[lo + 6]
+    r7 = a[lo + 7]
+    i = 8
+    end = n - n % 8
+    while i < end:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+def pw_mean(a, n):
+    """numpy.mean(a[:n]) of a contiguous float64 row: numpy's pairwise sum (:func:`finplan.sim.reduce._pw`)
+    without recursion (its halves walked with a stack; a recursive compiled callee is not linked safely
+    into a cached caller), divided by n."""
+    if n <= PW_BLOCK:
+        return (0.0 + pw_leaf(a, 0, n)) / n
+    lo_s = np.empty(192, dtype=np.int64)
+    n_s = np.empty(192, dtype=np.int64)
+    op_s = np.empty(192, dtype=np.int64)  # 0: sum the part; 1: add the two sums on top of the value stack
+    vals = np.empty(192)
+    top = 0
+    nv = 0
+    lo_s[0] = 0
+    n_s[0] = n
+    op_s[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        lo = lo_s[top]
+        m = n_s[top]
+        if op_s[top] == 1:
+            r = vals[nv - 1]
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + r
+            continue
+        if m <= PW_BLOCK:
+            vals[nv] = pw_leaf(a, lo, m)
+            nv += 1
+            continue
+        m2 = m // 2
+        m2 -= m2 % 8
+        op_s[top] = 1  # after both halves: their sum (the first half's plus the second's)
+        top += 1
+        lo_s[top] = lo + m2  # the second half, summed after the first
+        n_s[top] = m - m2
+        op_s[top] = 0
+        top += 1
+        lo_s[top] = lo
+        n_s[top] = m2
+        op_s[top] = 0
+        top += 1
+    return (0.0 + vals[0]) / n
+
+
+def gen_speed_max(n, dt, G, tr_t, tr_v):
+    """The largest path speed [mm/s] :func:`gen_chunk` makes over steps 0..n-1 (the same operations, compiled
+    with its flags: the same values; the caller checks it against the made row all the same).
+
+    Within a segment of the trajectory the interpolated speed is monotonic in the step (rounding included),
+    so only the first and the last step of each segment are interpolated."""
+    t0 = G[G_T0]
+    tlo = G[G_TLO]
+    thi = G[G_THI]
+    j = 0
+    seg = -1
+    slope = 0.0
+    vmax = -np.inf
+    prev_tt = 0.0
+    for k in range(n):
+        tt = k * dt + t0
+        if tt < tlo:
+            tt = tlo
+        elif tt > thi:
+            tt = thi
+        j = gen_seek(tt, tr_t, j)
+        if seg != j:
+            if seg >= 0:  # the last step of the segment before
+                v = gen_interp(prev_tt, tr_t, tr_v, 3, seg, slope)
+                if v > vmax:
+                    vmax = v
+            seg = j
+            slope = gen_slope(tr_t, tr_v, 3, j)
+            v = gen_interp(tt, tr_t, tr_v, 3, j, slope)  # its first step
+            if v > vmax:
+                vmax = v
+        prev_tt = tt
+    if seg >= 0:
+        v = gen_interp(prev_tt, tr_t, tr_v, 3, seg, slope)
+        if v > vmax:
+            vmax = v
+    return vmax
+
+
+def gen_ahead(st, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring, ib, status, rng, noise_std, noise,
+              gp, gath, gv, gbuf, trxy, tstride, fdir):
+    """Make the loop's inputs on a thread of its own (:func:`_gen_loop` with ``gen == 2`` reads them), from
+    where the last call stopped (st (2,) int: the next block's first step, the steps copied out) until the
+    ring ``ib`` (4 AHEAD_STEPS,) is full or every step is made; True once they are.
+
+    The same calls of :func:`gen_chunk`, block for block, as the loop makes itself (``gen == 1``): the same
+    values.  A step's five inputs (the surface error, its rate, the vibration and the payload force, and
+    the sensor noise ``0.0 + noise_std * rng.standard_normal()``, drawn in the order of the steps: the
+    numbers of :func:`finplan.sim.noise.normal`; 0 without noise; ``noise[k]`` where ``noise`` (n,) is
+    given whole) go to ib[AHEAD_VALUES (k % cap) ...]
+    once its next step is made (its rate needs it); status[SY_MADE] then
+    counts them (a release store), status[SY_READ] is how far the loop has read (the maker writes a slot
+    only after that), status[SY_STOP] 1 ends the making.  The planned point, speed and direction go to
+    ``out`` as in the loop's own making (rows the loop does not write).
+
+    With the planned x, y, speed and direction in a ring (gi[GI_PMASK] = RING_MASK), what a run needs of
+    them is kept as they are made: for each plan p of gp (P, 6) int (m, nb, the next sample, its middle
+    step, the next block, the speeds held of it), the x, y and direction of the middle steps b m + m // 2
+    of its nb samples into gath[p, 0:4, b] and the mean speed of each block of m steps into gv[p, b]
+    (numpy's mean of the m values, held in gbuf[p]); x and y of every ``tstride``-th step into
+    trxy[0:2, k // tstride] (st[2] the next); the direction of the first step that moves into fdir[1:3]
+    (fdir[0] 1 once kept), the largest speed into fdir[3].
+    """
+    cap = ib.shape[0] // AHEAD_VALUES
+    mask = cap - 1
+    om = gi[GI_OMASK]
+    pm = gi[GI_PMASK]
+    npl = gp.shape[0]
+    gen_to = st[0]
+    made = st[1]
+    while gen_to < n:
+        if load_acquire(status, SY_STOP) != 0:
+            break
+        k_end = gen_to + GEN_BLOCK
+        if k_end > n:
+            k_end = n
+        upto = k_end - 1 if k_end < n else n
+        if upto - load_acquire(status, SY_READ) > cap:
+            break
+        gen_chunk(gen_to, k_end, n, dt, G, gi, tr_t, tr_v, tr_q, sines, gst, out, ring)
+        for k in range(made, upto):  # (short loops, each with its own few arrays)
+            r = k & RING_MASK
+            b = AHEAD_VALUES * (k & mask)
+            ib[b] = out[O_ERR, k & om]
+            ib[b + 1] = ring[2, r]
+            ib[b + 2] = ring[0, r]
+            ib[b + 3] = ring[1, r]
+        if noise.shape[0] == n:
+            for k in range(made, upto):
+                ib[AHEAD_VALUES * (k & mask) + 4] = noise[k]
+        elif noise_std > 0.0:
+            for k in range(made, upto):
+                ib[AHEAD_VALUES * (k & mask) + 4] = 0.0 + noise_std * rng.standard_normal()
+        else:
+            for k in range(made, upto):
+                ib[AHEAD_VALUES * (k & mask) + 4] = 0.0
+        if pm != -1:
+            vmx = fdir[3]
+            for k in range(made, upto):
+                v = out[O_SPEED, k & pm]
+                vmx = v if v > vmx else vmx
+            fdir[3] = vmx
+            for p in range(npl):
+                m = gp[p, 0]
+                nb = gp[p, 1]
+                bq = gp[p, 4]
+                f = gp[p, 5]
+                k = made
+                while k < upto and bq < nb:  # the blocks' speeds, each block's mean once whole
+                    gbuf[p, f] = out[O_SPEED, k & pm]
+                    f += 1
+                    if f == m:
+                        gv[p, bq] = pw_mean(gbuf[p], m)
+                        bq += 1
+                        f = 0
+                    k += 1
+                gp[p, 4] = bq
+                gp[p, 5] = f
+                q = gp[p, 2]
+                kq = gp[p, 3]
+                while q < nb and kq < upto:  # the samples' middle steps made here
+                    gath[p, 0, q] = out[O_X, kq & pm]
+                    gath[p, 1, q] = out[O_Y, kq & pm]
+                    gath[p, 2, q] = out[O_DIRX, kq & pm]
+                    gath[p, 3, q] = out[O_DIRY, kq & pm]
+                    q += 1
+                    kq = q * m + m // 2
+                gp[p, 2] = q
+                gp[p, 3] = kq
+            if tstride > 0:
+                q = st[2]
+                while q * tstride < upto:
+                    trxy[0, q] = out[O_X, (q * tstride) & pm]
+                    trxy[1, q] = out[O_Y, (q * tstride) & pm]
+                    q += 1
+                st[2] = q
+            fm = gi[GI_FIRST_MOVE]
+            if fdir[0] == 0.0 and made <= fm < upto:
+                fdir[0] = 1.0
+                fdir[1] = out[O_DIRX, fm & pm]
+                fdir[2] = out[O_DIRY, fm & pm]
+        made = upto
+        gen_to = k_end
+        store_release(status, SY_MADE, made)
+    st[0] = gen_to
+    st[1] = made
+    return gen_to >= n
 
 
 def _loop(icfg, P, f_cmd, err_mm, errdot_mm_s, vib_n, noise_n, payload_n, out, status):
@@ -426,6 +683,7 @@ def _loop(icfg, P, f_cmd, err_mm, errdot_mm_s, vib_n, noise_n, payload_n, out, s
     G = np.zeros(N_G)
     gi = np.zeros(N_GI, dtype=np.int64)
     gi[GI_OMASK] = -1
+    gi[GI_PMASK] = -1
     empty = np.zeros((4, 1))
     return gen_loop(icfg, P, 0, G, gi, empty[0], empty, empty, np.zeros((2, 1)), f_cmd, err_mm, errdot_mm_s,
                     vib_n, noise_n, payload_n, out, status)
@@ -450,7 +708,10 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
     says which step that is).  ``status`` (2,) int: status[0] is the step at which a
     divergence was detected (checked every 32 periods; -1 if none).  The rows of
     :data:`LEAN_ROWS` are written every icfg[I_OUT_STRIDE]-th step only, at column
-    k // stride (by default every step, at column k).
+    k // stride (by default every step, at column k).  With ``gen == 2`` the inputs
+    are made at the same time on another thread by :func:`gen_ahead` (the same
+    values): ``err_mm`` is its ring (AHEAD_VALUES cap,: the noise too) and ``status``
+    (N_STATUS_AHEAD,) carries the two threads' counts (SY_ indices).
     """
     n = f_cmd.shape[0]
     dt = P[P_DT]
@@ -550,13 +811,16 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
     out_k = 0
     # generating mode: gen_chunk makes the inputs GEN_BLOCK steps at a time, always at least one step ahead
     # (the rate and the direction need the next step), into out's rows and the ring; read back here
-    gi[GI_FIRST_MOVE] = -1
+    if gen != 2:  # (with gen == 2 the maker's, on its own thread)
+        gi[GI_FIRST_MOVE] = -1
     gst = np.empty(N_GST)
     gen_init(gst)
     ring = np.zeros((3, 2 * GEN_BLOCK))
     gen_to = 0
     om = gi[GI_OMASK]
-    ring_rows = gen == 1 and om != -1  # the made inputs in a ring: their trace samples copied out
+    ring_rows = gen >= 1 and om != -1  # the made inputs in a ring: their trace samples copied out
+    ready = 0           # gen == 2: the steps whose inputs the maker has published
+    imask = err_mm.shape[0] // AHEAD_VALUES - 1
 
     for k in range(n):
         if gen == 1:
@@ -571,12 +835,35 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
             errdot_k = ring[2, r]
             vib_k = ring[0, r]
             pay_k = ring[1, r]
+            noise_k = noise_n[k]
+        elif gen == 2:
+            if (k & (AHEAD_READ_EVERY - 1)) == 0:
+                store_release(status, SY_READ, k)
+            if k >= ready:  # wait for the maker (it is usually well ahead)
+                ready = load_acquire(status, SY_MADE)
+                if ready <= k:  # every step before k read: the maker may fill the whole ring
+                    store_release(status, SY_READ, k)
+                spins = 0
+                while ready <= k:
+                    if load_acquire(status, SY_FAIL) != 0:
+                        store_release(status, SY_STOP, 1)
+                        return k
+                    spins += 1
+                    if spins >= AHEAD_SPINS and status[SY_SLEEP] != 0:
+                        call_sleep(status[SY_SLEEP], AHEAD_NAP_US)
+                    ready = load_acquire(status, SY_MADE)
+            b = AHEAD_VALUES * (k & imask)
+            err_k = err_mm[b]
+            errdot_k = err_mm[b + 1]
+            vib_k = err_mm[b + 2]
+            pay_k = err_mm[b + 3]
+            noise_k = err_mm[b + 4]
         else:
             err_k = err_mm[k]
             errdot_k = errdot_mm_s[k]
             vib_k = vib_n[k]
             pay_k = payload_n[k]
-        noise_k = noise_n[k]
+            noise_k = noise_n[k]
         # 1. contact force at the start of the period
         pen = x - err_k
         f_true = 0.0
@@ -953,7 +1240,11 @@ def _gen_loop(icfg, P, gen, G, gi, tr_t, tr_v, tr_q, sines, f_cmd, err_mm, errdo
                     and abs(drive) < 1e12):
                 status[0] = k
                 status[1] = 0
+                if gen == 2:
+                    store_release(status, SY_STOP, 1)
                 return k + 1
+    if gen == 2:
+        store_release(status, SY_STOP, 1)
     return n
 
 
@@ -992,8 +1283,11 @@ def _pure_python_loops():
     """The same loops as plain Python functions (the benchmark's reference): (step_loop, gen_loop)."""
     import types
 
+    from .atomics import call_sleep_py, load_acquire_py, store_release_py
+
     g = dict(globals())
     g.update(_PURE)
+    g.update(load_acquire=load_acquire_py, store_release=store_release_py, call_sleep=call_sleep_py)
     for name, fn in _GEN.items():
         g[name] = types.FunctionType(fn.__code__, g)
     g["_td"] = types.FunctionType(_td.__code__, g)
@@ -1037,6 +1331,10 @@ if HAVE_NUMBA:
     gen_chunk = _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FLAGS["fastmath"])(_gen_chunk)
     gen_loop = _jit(_gen_loop)
     step_loop = _jit(_loop)
+    pw_leaf = _nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")(pw_leaf)
+    pw_mean = _nb.njit(cache=True, nogil=True, error_model="numpy")(pw_mean)
+    gen_ahead = _nb.njit(cache=True, nogil=True, error_model="numpy")(gen_ahead)
+    gen_speed_max = _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FLAGS["fastmath"])(gen_speed_max)
 else:  # pragma: no cover
     step_loop = _loop
 step_loop_py, gen_loop_py = _pure_python_loops()

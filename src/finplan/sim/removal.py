@@ -86,15 +86,60 @@ def removal_samples(t_s: FloatArray, force_n: FloatArray, xy_mm: "FloatArray | N
 
     ``path_at(idx) -> (xy (m, 2), dir (m, 2))``: the planned point and travel direction of chosen steps,
     instead of the full-rate ``xy_mm`` and ``dir_xy`` (:meth:`finplan.sim.cell.CellRun.path_at`)."""
-    n = len(t_s)
-    dt = float(t_s[1] - t_s[0]) if n > 1 else 1.0
-    vmax = float(np.max(speed_mm_s)) if n else 0.0
+    plan = sample_plan(t_s, xy_mm, speed_mm_s, dir_xy, diameter_mm, spindle_rpm, step_mm, max_dt_s, path_at)
+    return plan.samples(force_n)
+
+
+@dataclass(frozen=True)
+class SamplePlan:
+    """What :func:`removal_samples` takes from the path alone (the planned points, speeds and directions):
+    everything but the samples' mean force, which :meth:`samples` adds (so that this part may be made
+    before the force loop has ended).
+
+    m : control steps per sample; nb : samples; the other fields as :class:`RemovalSamples`'.
+    """
+
+    m: int
+    nb: int
+    xy_mm: FloatArray
+    v_rel_mm_s: FloatArray
+    dt_s: FloatArray
+    dir_xy: FloatArray
+    speed_mm_s: FloatArray
+
+    def samples(self, force_n: FloatArray) -> RemovalSamples:
+        """The removal samples of the run whose contact force at every control step is ``force_n`` (n,)."""
+        f = _block_means(force_n, self.nb, self.m)
+        return RemovalSamples(self.xy_mm, f, self.v_rel_mm_s, self.dt_s, self.dir_xy, self.speed_mm_s)
+
+
+def sample_grouping(n: int, dt: float, vmax_mm_s: float, step_mm: float,
+                    max_dt_s: float = SAMPLE_MAX_S) -> tuple[int, int]:
+    """(m, nb): the control steps per removal sample and the samples of a run of n steps of dt [s] whose
+    path speed peaks at ``vmax_mm_s`` (:func:`removal_samples`' grouping; its samples' middle steps are
+    ``arange(nb) * m + m // 2``)."""
+    vmax = vmax_mm_s
     m = int(max(1, min(math.floor(step_mm / max(vmax * dt, TOL.null_vector)), round(max_dt_s / dt))))
     nb = n // m
     if nb == 0:
         nb, m = 1, n
-    f = _block_means(force_n, nb, m)
-    v = _block_means(speed_mm_s, nb, m)
+    return m, nb
+
+
+def sample_plan(t_s: FloatArray, xy_mm: "FloatArray | None", speed_mm_s: FloatArray, dir_xy: "FloatArray | None",
+                diameter_mm: float, spindle_rpm: float, step_mm: float, max_dt_s: float = SAMPLE_MAX_S,
+                path_at: Any = None, vmax_mm_s: "float | None" = None, block_speeds: Any = None) -> SamplePlan:
+    """:func:`removal_samples` but the mean force (:meth:`SamplePlan.samples`); ``vmax_mm_s`` : the
+    largest of ``speed_mm_s`` if already known (the same value); ``block_speeds(m, nb)``: the blocks' mean
+    speeds if already known (None: from ``speed_mm_s``, which may then be None)."""
+    n = len(t_s)
+    dt = float(t_s[1] - t_s[0]) if n > 1 else 1.0
+    if vmax_mm_s is None:
+        vmax_mm_s = float(np.max(speed_mm_s)) if n else 0.0
+    m, nb = sample_grouping(n, dt, vmax_mm_s, step_mm, max_dt_s)
+    v = block_speeds(m, nb) if block_speeds is not None else None
+    if v is None:
+        v = _block_means(speed_mm_s, nb, m)
     mid = np.arange(nb) * m + m // 2
     if path_at is not None:
         xy, d = path_at(mid)
@@ -103,7 +148,7 @@ def removal_samples(t_s: FloatArray, force_n: FloatArray, xy_mm: "FloatArray | N
         d = dir_xy[mid]
     v_spin = math.pi * diameter_mm * spindle_rpm / 60.0
     v_rel = np.maximum(v, v_spin)
-    return RemovalSamples(xy, f, v_rel, np.full(nb, m * dt), d, v)
+    return SamplePlan(m, nb, xy, v_rel, np.full(nb, m * dt), d, v)
 
 
 def _block_means(a: FloatArray, nb: int, m: int) -> FloatArray:
@@ -264,18 +309,60 @@ def convolve_same(a: FloatArray, k: FloatArray) -> FloatArray:
     """2-D linear convolution of ``a`` (ny, nx) with ``k`` by real FFTs, cut to ``a``'s shape centred as
     ``scipy.signal.fftconvolve(a, k, mode="same")`` (the same sums; scipy.fft alone, without the 0.3 s
     import of scipy.signal)."""
+    return convolve_spectrum(a, kernel_spectrum(a.shape, k))
+
+
+@dataclass(frozen=True)
+class KernelSpectrum:
+    """A kernel's spectrum on the padded grid :func:`convolve_same` uses for maps of ``shape`` (made from the
+    kernel alone: it may be made before the map's values are known)."""
+
+    shape: tuple[int, int]
+    kshape: tuple[int, int]
+    fy: int
+    fx: int
+    spec: np.ndarray
+
+
+#: the last kernel spectrum made (runs of a campaign or a benchmark on one path and tool share it)
+_LAST_SPECTRUM: list = []
+
+
+def kernel_spectrum(shape: tuple[int, int], k: FloatArray) -> KernelSpectrum:
+    """The spectrum of ``k`` for :func:`convolve_spectrum` of maps of ``shape`` (ny, nx).
+
+    The last one made is kept (read-only) and given again for the same shape and the same kernel bits."""
     from scipy import fft as sfft
 
-    sy, sx = a.shape[0] + k.shape[0] - 1, a.shape[1] + k.shape[1] - 1
+    key = (int(shape[0]), int(shape[1]), k.shape, k.dtype.str, k.tobytes())
+    last = _LAST_SPECTRUM[0] if _LAST_SPECTRUM else None
+    if last is not None and last[0] == key:
+        return last[1]
+    sy, sx = shape[0] + k.shape[0] - 1, shape[1] + k.shape[1] - 1
     fy, fx = sfft.next_fast_len(sy, True), sfft.next_fast_len(sx, True)
+    w = _fft_workers(fy * fx)
+    spec = sfft.fft(sfft.rfft(k, fx, axis=1, workers=w), fy, axis=0, overwrite_x=True, workers=w)
+    spec.flags.writeable = False
+    ks = KernelSpectrum((int(shape[0]), int(shape[1])), (int(k.shape[0]), int(k.shape[1])), fy, fx, spec)
+    _LAST_SPECTRUM[:] = [(key, ks)]
+    return ks
+
+
+def convolve_spectrum(a: FloatArray, ks: KernelSpectrum) -> FloatArray:
+    """:func:`convolve_same` of ``a`` with the kernel whose spectrum is ``ks`` (made for a's shape)."""
+    from scipy import fft as sfft
+
+    if tuple(a.shape) != ks.shape:
+        raise ValueError(f"convolve_spectrum: a map of shape {a.shape}, the spectrum is for {ks.shape}")
+    fy, fx = ks.fy, ks.fx
     w = _fft_workers(fy * fx)  # the 1-D transforms shared among threads: the same values
-    oy, ox = (k.shape[0] - 1) // 2, (k.shape[1] - 1) // 2
+    oy, ox = (ks.kshape[0] - 1) // 2, (ks.kshape[1] - 1) // 2
     # rfft2 / irfft2 axis by axis, the way pocketfft does them (rows, then columns; back: columns, then rows,
     # the scale 1 / (fy fx) applied once at the end), without the rows that are zeros on the way in (the
     # padding) or not kept on the way out: the same values as irfft2(rfft2(a) * rfft2(k)) bit for bit
     # (tests/test_perf_sim4.py), about 20 % less work on a narrow map
     spec = sfft.fft(sfft.rfft(a, fx, axis=1, workers=w), fy, axis=0, overwrite_x=True, workers=w)
-    spec *= sfft.fft(sfft.rfft(k, fx, axis=1, workers=w), fy, axis=0, overwrite_x=True, workers=w)
+    spec *= ks.spec
     rows = sfft.ifft(spec, axis=0, norm="forward", overwrite_x=True, workers=w)[oy:oy + a.shape[0]]
     full = sfft.irfft(rows, fx, axis=1, norm="forward", workers=w)
     full *= 1.0 / (fy * fx)
@@ -305,9 +392,32 @@ def removal_map(samples: RemovalSamples, fp: Footprint, preston_mm2_n: float, ce
     footprint, and a blur of one cell at the flat pad's rim (``tests/test_sim_removal.py`` states the
     tolerances).
     """
+    return removal_map_on(map_plan(samples, fp, cell_mm, max_cells), samples, preston_mm2_n)
+
+
+@dataclass(frozen=True)
+class MapPlan:
+    """What :func:`removal_map` takes from the samples' points alone: the grid's corner [mm], cell [mm] and
+    shape (ny, nx), and the footprint's spectrum on it (:func:`kernel_spectrum`)."""
+
+    origin_mm: np.ndarray
+    cell_mm: float
+    shape: tuple[int, int]
+    kernel: KernelSpectrum
+
+
+def map_plan(samples: "RemovalSamples | SamplePlan", fp: Footprint, cell_mm: float,
+             max_cells: int = 4_000_000) -> MapPlan:
+    """:func:`removal_map`'s grid and footprint spectrum for samples at ``samples.xy_mm``."""
     lo, cell, nx, ny = _map_grid(samples, fp, cell_mm, max_cells)
-    load = dwell_load(samples, preston_mm2_n, lo, cell, (ny, nx))
-    depth = convolve_same(load, footprint_kernel(fp, cell))
+    return MapPlan(lo, cell, (ny, nx), kernel_spectrum((ny, nx), footprint_kernel(fp, cell)))
+
+
+def removal_map_on(plan: MapPlan, samples: RemovalSamples, preston_mm2_n: float) -> RemovalMap:
+    """:func:`removal_map` on a grid made beforehand (:func:`map_plan` of the same samples' points)."""
+    lo, cell = plan.origin_mm, plan.cell_mm
+    load = dwell_load(samples, preston_mm2_n, lo, cell, plan.shape)
+    depth = convolve_spectrum(load, plan.kernel)
     np.maximum(depth, 0.0, out=depth)  # the FFT's round-off around zero; removal is never negative
     return RemovalMap(depth * 1000.0, (float(lo[0]), float(lo[1])), cell)
 
