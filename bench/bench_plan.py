@@ -6,7 +6,9 @@ Prints, for the STL recipe at two Hilbert orders, the marginal cost per path poi
 low order) of the whole plan and of its stages - the toolpath (layout, projection), the time law, the
 sampling, the tool frames - with the compiled stages and with the numpy reference (the same bits),
 beside the raw ray cast of the same points measured in the same run: trimesh's ``intersects_id``
-(the reference of bench_commands.py [2b]) and the bare embree scene.  Ratios only; the load is printed.
+(the reference of bench_commands.py [2b]) and the bare embree scene, and the plan's own cast of them (the
+compiled caster of rays along an axis, geometry.mesh._AxisCaster, with embree for the rays it hands back).
+Ratios only; the load is printed.  OPENBLAS_NUM_THREADS=1 unless set, as the console script sets it.
 The goal (issue 12): the command's marginal within 3x the raw cast, so the plan's near 2x or less.
 """
 
@@ -14,12 +16,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 import time
 import warnings
 from pathlib import Path
 
-import numpy as np
+# as the console script sets it (finplan.cli): OpenBLAS's idle threads would spin on the CPU the compiled
+# stages' helper threads use (a figure of this process, not of the command)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import load  # noqa: E402
@@ -109,6 +116,10 @@ def main() -> None:
         sc = ((origins - scene.origin) * scene.scale).astype(np.float32)
         d32 = dirs.astype(np.float32)
         fns["embree"] = lambda: scene.scene.run(sc, d32)
+    caster = surf._caster(scene, np.array([0.0, 0.0, -1.0])) if scene is not None else None
+    if caster is not None:  # the compiled caster (mesh._AxisCaster), with embree for the rays it hands back
+        fns["caster"] = lambda: surf._first_hits(origins, np.array([0.0, 0.0, -1.0]))
+        fns["grid"] = lambda: type(caster)(surf._vertices, surf._faces, scene.origin, scene.scale, 2, -1.0)
     for k in f_hi:
         fns[f"{k}@hi"] = f_hi[k]
         fns[f"{k}@lo"] = f_lo[k]
@@ -124,6 +135,12 @@ def main() -> None:
         per_ray = f["ray"] / len(xy)
         print(f"  [{label} time] raw ray cast of the {len(xy):,} points: intersects_id {per_ray * 1e6:.3f} us a point"
               + (f", the bare embree scene {f['embree'] / len(xy) * 1e6:.3f} us a point" if "embree" in f else ""))
+        if "caster" in f:
+            surf._first_hits(origins, np.array([0.0, 0.0, -1.0]))
+            n, unsure = surf._cast_stats
+            print(f"  the plan's cast (the compiled caster, {unsure / n:.2%} of the rays handed back to embree) "
+                  f"{f['caster'] / len(xy) * 1e6:.3f} us a point = {f['caster'] / f['embree']:.2f}x the bare embree "
+                  f"scene; its grid, built once per surface and direction, {f['grid'] * 1e3:.1f} ms")
         print(f"  {'stage':10s} {'compiled':>22s} {'numpy reference':>22s}   marginal per point, x the raw cast "
               f"(intersects_id)")
         for k in f_hi:

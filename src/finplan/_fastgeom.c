@@ -33,12 +33,17 @@
  *                       a plane chart's rays, their hits on a mesh, and the float32 rays embree is given;
  *                       reference: region.PlaneChart.to_3d with MeshSurface.project, MeshSurface._hits,
  *                       mesh._EmbreeScene.run.
+ *   axis_grid, axis_cast
+ *                       the first hits of rays along an axis where they are certain to be embree's, by a grid
+ *                       of the triangles' projections (the others are left to embree); reference: embree's
+ *                       scene, MeshSurface._first_hits.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 /* buffer checks: a contiguous buffer of at least `need` items of `size` bytes */
@@ -891,6 +896,469 @@ done:
     return result;
 }
 
+/* --- the first hits of axis rays on a mesh, where they are certain (MeshSurface._first_hits) ----------- */
+
+/* axis_cast(tab, cell_start, cell_tri, bad, grid, o, origin, scale, axes, start, stop, out) -> uncertain rays
+ * For rows start <= r < stop of the (n, 3) ray origins o (the rays run along +-axis), out[r] = the triangle
+ * embree's scene certainly returns as the first hit, or -1 where that is not certain (the caller asks embree).
+ * Everything is in embree's scaled coordinates ((x - origin) * scale in float64, before its float32 rounding):
+ * q = the ray's two lateral coordinates, s = the coordinate along the ray (sign * axis coordinate).
+ * tab (T, 16) float64 rows per triangle: the three edge functions f_i(q) = alpha_i qa + beta_i qb + gamma_i
+ * (twice the signed area of q with edge i; 9), s_min, s_max over the corners, kappa (|b - a| |c - a| in 3-D
+ * plus S2^2), t (the bound on how far embree's float32 edge tests can differ from these f for a ray in any
+ * of the triangle's cells: the rounding of the corners and the ray, and the arithmetic), 1 + kappa / t, and
+ * two columns of axis_grid's.
+ * cell_start (na nb + 1) int32 and cell_tri int32: the triangles near each cell (axis_grid); bad (nbad, 8)
+ * float64: the triangles every ray tests (id, the corners' lateral coordinates, float64's own error: their
+ * bound t is taken at the ray's own distance from the corners).
+ * grid float64: g0a, g0b, 1 / cell, na, nb, delta_s (float32 rounding bound of a coordinate along the ray),
+ * cfix (|a corner - the ray's origin| <= |s| + cfix), k_t (the factor of the bound on embree's t), delta,
+ * k_delta, k_eps (of the bound t, for the bad triangles).  axes int64: axis, lateral
+ * a, lateral b, sign (+-1).
+ * Per triangle: robustly mixed signs of the f (beyond t) -> embree cannot hit it; all beyond t with one sign
+ * -> it certainly hits its plane; otherwise it is a candidate.  A candidate's depth along the ray lies within
+ * [s_min, s_max] widened by how far outside its corners an accepted hit can lie (barycentrics down to
+ * -t / (|sum f| - 3t)), by the rounding and by the error of embree's t; a candidate too thin for that bound
+ * (|sum f| <= 4t) makes the ray uncertain.  The answer is certain where one robust hit's depth interval lies
+ * strictly before every other candidate's. */
+#define AXIS_CAND 8  /* candidates a ray may have before it is left to embree */
+/* the larger and the smaller of two finite doubles without a branch (SSE2's maxsd, minsd where there is one) */
+#if defined(__SSE2__)
+#include <emmintrin.h>
+static inline double max_nb(double a, double b) { return _mm_cvtsd_f64(_mm_max_sd(_mm_set_sd(a), _mm_set_sd(b))); }
+static inline double min_nb(double a, double b) { return _mm_cvtsd_f64(_mm_min_sd(_mm_set_sd(a), _mm_set_sd(b))); }
+#else
+static inline double max_nb(double a, double b) { return a > b ? a : b; }
+static inline double min_nb(double a, double b) { return a < b ? a : b; }
+#endif
+static PyObject *axis_cast(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer tb, csb, ctb, bb, gb, ob, orgb, axb, outb;
+    double scale;
+    Py_ssize_t start, stop;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*dy*nnw*", &tb, &csb, &ctb, &bb, &gb, &ob, &orgb, &scale, &axb,
+                          &start, &stop, &outb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t T = tb.len / (16 * 8), ncs = csb.len / 4, nct = ctb.len / 4, nbad = bb.len / 64;
+    const Py_ssize_t n = ob.len / 24;
+    if (gb.len != 11 * 8 || bb.len != nbad * 64 || orgb.len != 24 || axb.len != 4 * 8 || start < 0 || stop < start || stop > n
+        || outb.len < 8 * n) {
+        PyErr_SetString(PyExc_ValueError, "axis_cast: bad shapes or row range");
+        goto done;
+    }
+    {
+        const double *g = (const double *)gb.buf;
+        const int64_t *ax = (const int64_t *)axb.buf;
+        const double g0a = g[0], g0b = g[1], inv = g[2], delta_s = g[5], cfix = g[6], kt = g[7];
+        const double delta = g[8], kd = g[9], ke = g[10];
+        const Py_ssize_t na = (Py_ssize_t)g[3], nb = (Py_ssize_t)g[4];
+        const int axis = (int)ax[0], la = (int)ax[1], lb = (int)ax[2];
+        const double sgn = (double)ax[3];
+        const int32_t *cs = (const int32_t *)csb.buf, *ct = (const int32_t *)ctb.buf;
+        const double *bad = (const double *)bb.buf;
+        if (axis < 0 || axis > 2 || la < 0 || la > 2 || lb < 0 || lb > 2 || na < 1 || nb < 1 || ncs != na * nb + 1
+            || cs[0] != 0 || cs[na * nb] != nct) {
+            PyErr_SetString(PyExc_ValueError, "axis_cast: bad grid");
+            goto done;
+        }
+        for (Py_ssize_t k = 0; k < nct; k++)
+            if (ct[k] < 0 || ct[k] >= T) {
+                PyErr_SetString(PyExc_ValueError, "axis_cast: a cell's triangle lies outside the table");
+                goto done;
+            }
+        for (Py_ssize_t k = 0; k < nbad; k++)
+            if (!(bad[8 * k] >= 0.0 && bad[8 * k] < (double)T)) {
+                PyErr_SetString(PyExc_ValueError, "axis_cast: a bad triangle lies outside the table");
+                goto done;
+            }
+        for (Py_ssize_t k = 0; k < na * nb; k++)
+            if (cs[k + 1] < cs[k]) {
+                PyErr_SetString(PyExc_ValueError, "axis_cast: cell starts must not decrease");
+                goto done;
+            }
+        const double *tab = (const double *)tb.buf, *o = (const double *)ob.buf, *org = (const double *)orgb.buf;
+        const double eps32 = 5.9604644775390625e-08;  /* 2^-24, float32's unit roundoff */
+        int64_t *out = (int64_t *)outb.buf;
+        Py_ssize_t unsure = 0;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = start; r < stop; r++) {
+            const double *orr = o + 3 * r;
+            const double qa = (orr[la] - org[la]) * scale, qb = (orr[lb] - org[lb]) * scale;
+            const double qs = sgn * ((orr[axis] - org[axis]) * scale);
+            out[r] = -1;
+            const double fa = (qa - g0a) * inv, fb = (qb - g0b) * inv;
+            if (!(fa >= 0.0 && fa < (double)na && fb >= 0.0 && fb < (double)nb && isfinite(qs))) {
+                unsure++;
+                continue;
+            }
+            const Py_ssize_t cell = (Py_ssize_t)fb * na + (Py_ssize_t)fa;
+            const double cmax = fabs(qs) + cfix;
+            int64_t cand[AXIS_CAND + 1];
+            double cand_af[AXIS_CAND + 1], cand_t[AXIS_CAND + 1];
+            int cand_in[AXIS_CAND + 1], cand_bad[AXIS_CAND + 1];
+            int ncand = 0, nbin = 0, nrobust = 0, sure = 1;
+            const Py_ssize_t k0 = cs[cell], k1 = cs[cell + 1];
+            /* the cell's triangles, then the bad ones: only which are candidates (not robustly outside), with
+             * one store each and no branch on the data; their terms again below, for the few candidates */
+            for (Py_ssize_t k = k0; k < k1 && ncand <= AXIS_CAND; k++) {
+                const int64_t id = (int64_t)ct[k];
+                const double *x = tab + 16 * id;
+                const double f1 = (x[0] * qa + x[1] * qb) + x[2];
+                const double f2 = (x[3] * qa + x[4] * qb) + x[5];
+                const double f3 = (x[6] * qa + x[7] * qb) + x[8];
+                const double t = x[12];
+                const double fmax = max_nb(max_nb(f1, f2), f3), fmin = min_nb(min_nb(f1, f2), f3);
+                cand[ncand] = id;
+                ncand += !((fmax > t) & (fmin < -t));  /* robustly outside: embree cannot hit it */
+            }
+            nbin = ncand;
+            for (Py_ssize_t k = 0; k < nbad && ncand <= AXIS_CAND; k++) {
+                const double *bv = bad + 8 * k;
+                const int64_t id = (int64_t)bv[0];
+                const double *x = tab + 16 * id;
+                const double f1 = (x[0] * qa + x[1] * qb) + x[2];
+                const double f2 = (x[3] * qa + x[4] * qb) + x[5];
+                const double f3 = (x[6] * qa + x[7] * qb) + x[8];
+                double s2 = 0.0;  /* the bound at this ray's own distance from the corners (not the grid's largest) */
+                for (int v = 0; v < 3; v++)
+                    s2 = max_nb(s2, fabs(qa - bv[1 + 2 * v]) + fabs(qb - bv[2 + 2 * v]));
+                s2 *= 2.0;
+                const double t = kd * delta * s2 + ke * eps32 * s2 * s2 + bv[7];
+                const double fmax = max_nb(max_nb(f1, f2), f3), fmin = min_nb(min_nb(f1, f2), f3);
+                cand[ncand] = id;
+                cand_t[ncand] = t;
+                ncand += !((fmax > t) & (fmin < -t));
+            }
+            if (ncand > AXIS_CAND)
+                sure = 0;  /* too many candidates */
+            for (int c = 0; c < ncand && sure; c++) {
+                const double *x = tab + 16 * cand[c];
+                const double f1 = (x[0] * qa + x[1] * qb) + x[2];
+                const double f2 = (x[3] * qa + x[4] * qb) + x[5];
+                const double f3 = (x[6] * qa + x[7] * qb) + x[8];
+                const double t = c < nbin ? x[12] : cand_t[c];
+                const double fmax = max_nb(max_nb(f1, f2), f3), fmin = min_nb(min_nb(f1, f2), f3);
+                cand_t[c] = t;
+                cand_bad[c] = c >= nbin;
+                cand_af[c] = fabs((f1 + f2) + f3);
+                cand_in[c] = (fmin > t) | (fmax < -t);  /* robustly inside */
+                if (!(cand_af[c] > 4.0 * t))  /* too thin to bound where a hit on it lies */
+                    sure = 0;
+                nrobust += cand_in[c];
+            }
+            if (sure && nrobust >= 1) {
+                if (ncand == 1 && !cand_bad[0]) {  /* the usual case: one (robust) triangle; its hit lies after the origin */
+                    const double *x = tab + 16 * cand[0];
+                    const double pad = 5.0 * delta_s + 2.0 * (x[10] - x[9]) + kt * eps32 * cmax * x[13];
+                    if (x[9] - pad > qs)  /* a bound of the pad below (room > t, beta < 1), no division */
+                        out[r] = cand[0];
+                }
+                if (out[r] < 0) {
+                    /* each candidate's depth interval; the robust one with the nearest far end wins if its
+                     * interval lies before every other's */
+                    int64_t best = -1;
+                    double best_hi = INFINITY, best_lo = INFINITY, others = INFINITY;
+                    double lo_of[AXIS_CAND];
+                    for (int c = 0; c < ncand; c++) {
+                        const double *x = tab + 16 * cand[c];
+                        const double t = cand_t[c], room = cand_af[c] - 3.0 * t, ir = 1.0 / room;
+                        const double beta = t * ir, ds = x[10] - x[9];
+                        const double et = kt * eps32 * cmax * (1.0 + x[11] * ir);
+                        const double pad = delta_s + 2.0 * beta * (ds + 2.0 * delta_s) + et;
+                        const double lo = x[9] - pad, hi = x[10] + pad;
+                        lo_of[c] = lo;
+                        if (cand_in[c] && hi < best_hi) {
+                            best = c;
+                            best_hi = hi;
+                            best_lo = lo;
+                        }
+                    }
+                    for (int c = 0; c < ncand; c++)
+                        if (c != best && lo_of[c] < others)
+                            others = lo_of[c];
+                    if (best >= 0 && others > best_hi && best_lo > qs)
+                        out[r] = cand[best];
+                }
+            }
+            if (out[r] < 0)
+                unsure++;
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromSsize_t(unsure);
+    }
+done:
+    PyBuffer_Release(&tb);
+    PyBuffer_Release(&csb);
+    PyBuffer_Release(&ctb);
+    PyBuffer_Release(&bb);
+    PyBuffer_Release(&gb);
+    PyBuffer_Release(&ob);
+    PyBuffer_Release(&orgb);
+    PyBuffer_Release(&axb);
+    PyBuffer_Release(&outb);
+    return result;
+}
+
+/* axis_grid(vs, faces, p) -> (tab, cell_start, cell_tri, bad, g0a, g0b, na, nb)
+ * The grid of axis_cast for rays along +-axis, from the scaled vertices vs (V, 3) float64 and faces (F, 3)
+ * int64.  p float64: axis, lateral a, lateral b, sign, delta, k_delta, k_eps, cell, dmax (the diagonal of a
+ * grid holding every grid this makes), vmax (the largest lateral coordinate there), the smallest margin, the
+ * number of margins tried (each twice the one before), lo_a, lo_b, hi_a, hi_b (the corners' lateral box).
+ * tab: axis_cast's rows (its columns 14, 15 here: the margin, the status); cell_start (na nb + 1) int32 and
+ * cell_tri int32 (each cell's triangles in index order): the binned triangles of every cell; bad (nbad, 8)
+ * float64: the triangles every ray must test, as axis_cast reads them; as bytes.  The grid: lo - (the largest margin + a cell) to hi + as much.
+ *
+ * Per triangle: never hit where its three float32 corners share a lateral coordinate (embree's denominator
+ * is exactly zero), else binned where it passes the bin check with one of the margins, else bad.  The bin
+ * check: at a Euclidean distance D outside a triangle the most negative edge function is at most -c D (c =
+ * its shortest edge times the sine of half its smallest angle, here less 10 %) and the largest at least
+ * c D / 2, robust where c D / 2 exceeds the bound t at S2 = 2 sqrt 2 (D + the diameter); checked at D = dmax
+ * and at half the margin (c D / 2 - t is concave in D; half: a ray's cell, found by a product with 1 / cell,
+ * is one of the cells of every triangle it lies near).  A binned triangle goes into the cells of its lateral
+ * box grown by its margin, less those beyond one of its edge lines by more than the margin.  The bound t of
+ * a row holds for a ray anywhere in one of its cells (S2 <= 2 (the box's width + height + 2 margin + 2
+ * cell)), or anywhere in the grid for a bad one. */
+#define AXIS_SLACK 0.000001  /* cells, of the rounding of the cells beyond an edge line */
+#define LO_(a, b) ((a) < (b) ? (a) : (b))
+#define HI_(a, b) ((a) > (b) ? (a) : (b))
+
+typedef struct {
+    const double *vs;
+    const int64_t *fc;
+    int axis, la, lb;
+    double sgn, delta, kd, ke, cell, dmax, vmax, m0;
+    int nsteps;
+} AxisPrep;
+
+static inline double axis_tol(const AxisPrep *P, double s2) {
+    return P->kd * P->delta * s2 + P->ke * 5.9604644775390625e-08 * s2 * s2;
+}
+
+/* row i of tab; returns the status (0 never hit, 1 binned, 2 bad) */
+static int axis_row(const AxisPrep *P, Py_ssize_t i, double *x) {
+    const double *cr[3] = {P->vs + 3 * P->fc[3 * i], P->vs + 3 * P->fc[3 * i + 1], P->vs + 3 * P->fc[3 * i + 2]};
+    const double r2 = 1.4142135623730951;
+    double qa[3], qb[3], s[3], ea[3], eb[3], el[3];
+    for (int k = 0; k < 3; k++) {
+        qa[k] = cr[k][P->la];
+        qb[k] = cr[k][P->lb];
+        s[k] = P->sgn * cr[k][P->axis];
+    }
+    for (int k = 0; k < 3; k++) {
+        ea[k] = qa[(k + 1) % 3] - qa[k];
+        eb[k] = qb[(k + 1) % 3] - qb[k];
+        el[k] = sqrt(ea[k] * ea[k] + eb[k] * eb[k]);
+        x[3 * k] = -eb[k];
+        x[3 * k + 1] = ea[k];
+        x[3 * k + 2] = eb[k] * qa[k] - ea[k] * qb[k];
+    }
+    x[9] = LO_(LO_(s[0], s[1]), s[2]);
+    x[10] = HI_(HI_(s[0], s[1]), s[2]);
+    const int never = ((float)qa[0] == (float)qa[1] && (float)qa[1] == (float)qa[2])
+        || ((float)qb[0] == (float)qb[1] && (float)qb[1] == (float)qb[2]);
+    double d1 = 0.0, d2 = 0.0, own = 0.0;
+    for (int k = 0; k < 3; k++) {
+        d1 += (cr[1][k] - cr[0][k]) * (cr[1][k] - cr[0][k]);
+        d2 += (cr[2][k] - cr[0][k]) * (cr[2][k] - cr[0][k]);
+        own = HI_(own, P->vmax * (fabs(ea[k]) + fabs(eb[k])) + fabs(x[3 * k + 2]));
+    }
+    own *= 8.0 * 2.220446049250313e-16;  /* float64's own error of the linear forms */
+    const double kap = sqrt(d1) * sqrt(d2);
+    const double diam = HI_(HI_(el[0], el[1]), el[2]), emin = LO_(LO_(el[0], el[1]), el[2]);
+    double sh = 1.0;  /* the smallest sin^2 of half an angle */
+    for (int k = 0; k < 3; k++) {
+        const int j = (k + 2) % 3;  /* the edge before corner k */
+        const double den = el[k] * el[j];
+        const double cs_ = den > 0.0 ? -(ea[k] * ea[j] + eb[k] * eb[j]) / den : 1.0;
+        double h = (1.0 - cs_) / 2.0;
+        h = h < 0.0 ? 0.0 : (h > 1.0 ? 1.0 : h);
+        sh = LO_(sh, h);
+    }
+    const double c = 0.9 * emin * sqrt(sh);
+    int status = never ? 0 : 2;
+    double margin = 0.0;
+    if (!never && c / 2.0 * P->dmax > axis_tol(P, 2.0 * r2 * (P->dmax + diam)) + own) {
+        double m = P->m0;
+        for (int k = 0; k < P->nsteps; k++, m *= 2.0)
+            if (c / 2.0 * (m / 2.0) > axis_tol(P, 2.0 * r2 * (m / 2.0 + diam)) + own) {
+                status = 1;
+                margin = m;
+                break;
+            }
+    }
+    const double w = (HI_(HI_(qa[0], qa[1]), qa[2]) - LO_(LO_(qa[0], qa[1]), qa[2]))
+        + (HI_(HI_(qb[0], qb[1]), qb[2]) - LO_(LO_(qb[0], qb[1]), qb[2]));
+    const double s2 = status == 1 ? 2.0 * (w + 2.0 * margin + 2.0 * P->cell) : 2.0 * r2 * (diam + P->dmax);
+    x[11] = kap + s2 * s2;
+    x[12] = axis_tol(P, s2) + own;
+    x[13] = 1.0 + x[11] / x[12];
+    x[14] = status == 2 ? own : margin;  /* a bad one's: axis_cast's bound at the ray's own distance */
+    x[15] = (double)status;
+    return status;
+}
+
+/* the cells of binned triangle i (row x) into count (pass 0: cs[c + 1]++) or into ct (pass 1) */
+static int64_t axis_cells(const AxisPrep *P, Py_ssize_t i, const double *x, double g0a, double g0b,
+                          Py_ssize_t na, Py_ssize_t nb, int pass, int32_t *cs, int32_t *cursor, int32_t *ct) {
+    const double cell = P->cell, margin = x[14];
+    const double *cr[3] = {P->vs + 3 * P->fc[3 * i], P->vs + 3 * P->fc[3 * i + 1], P->vs + 3 * P->fc[3 * i + 2]};
+    const double amin = LO_(LO_(cr[0][P->la], cr[1][P->la]), cr[2][P->la]);
+    const double amax = HI_(HI_(cr[0][P->la], cr[1][P->la]), cr[2][P->la]);
+    const double bmin = LO_(LO_(cr[0][P->lb], cr[1][P->lb]), cr[2][P->lb]);
+    const double bmax = HI_(HI_(cr[0][P->lb], cr[1][P->lb]), cr[2][P->lb]);
+    Py_ssize_t i0 = (Py_ssize_t)floor((amin - margin - g0a) / cell), i1 = (Py_ssize_t)floor((amax + margin - g0a) / cell);
+    Py_ssize_t j0 = (Py_ssize_t)floor((bmin - margin - g0b) / cell), j1 = (Py_ssize_t)floor((bmax + margin - g0b) / cell);
+    i0 = i0 < 0 ? 0 : i0; j0 = j0 < 0 ? 0 : j0;
+    i1 = i1 >= na ? na - 1 : i1; j1 = j1 >= nb ? nb - 1 : j1;
+    const double orient = ((x[2] + x[5]) + x[8]) >= 0.0 ? 1.0 : -1.0;  /* sum f = twice the area */
+    double al[3], be[3], ga[3], far[3];  /* beyond the edge line by more than the margin */
+    for (int e = 0; e < 3; e++) {
+        al[e] = orient * x[3 * e];
+        be[e] = orient * x[3 * e + 1];
+        ga[e] = orient * x[3 * e + 2];
+        far[e] = -margin * sqrt(al[e] * al[e] + be[e] * be[e]);
+    }
+    int64_t total = 0;
+    for (Py_ssize_t j = j0; j <= j1; j++) {
+        /* the cells [x0, x0 + cell] of this row beyond an edge line: where the edge function's largest value
+         * over the cell, yt + max(al x0, al (x0 + cell)), is below far; as a range of i from each edge
+         * (AXIS_SLACK wider on each side than the division says: the rounding keeps cells in) */
+        const double y0 = g0b + (double)j * cell, y1 = y0 + cell;
+        Py_ssize_t lo = i0, hi = i1;
+        for (int e = 0; e < 3; e++) {
+            const double yt = ga[e] + HI_(be[e] * y0, be[e] * y1);
+            if (al[e] > 0.0) {  /* out where al (x0 + cell) < far - yt */
+                const double ib = ((far[e] - yt) / al[e] - cell - g0a) / cell - AXIS_SLACK;
+                if (ib > (double)lo)
+                    lo = ib >= (double)hi + 1.0 ? hi + 1 : (Py_ssize_t)ceil(ib);
+            } else if (al[e] < 0.0) {  /* out where al x0 < far - yt, x0 > (far - yt) / al */
+                const double ib = ((far[e] - yt) / al[e] - g0a) / cell + AXIS_SLACK;
+                if (ib < (double)hi)
+                    hi = ib <= (double)lo - 1.0 ? lo - 1 : (Py_ssize_t)floor(ib);
+            } else if (yt < far[e]) {
+                hi = lo - 1;
+            }
+        }
+        for (Py_ssize_t k = lo; k <= hi; k++) {
+            const Py_ssize_t c = j * na + k;
+            if (pass == 0)
+                cs[c + 1]++;
+            else
+                ct[cursor[c]++] = (int32_t)i;
+        }
+        total += hi >= lo ? hi - lo + 1 : 0;
+    }
+    return total;
+}
+
+static PyObject *axis_grid(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer vb, fb, pb;
+    if (!PyArg_ParseTuple(args, "y*y*y*", &vb, &fb, &pb))
+        return NULL;
+    PyObject *result = NULL, *tab_b = NULL, *start_b = NULL, *tri_b = NULL, *bad_b = NULL;
+    int32_t *cursor = NULL;
+    const Py_ssize_t V = vb.len / 24, F = fb.len / 24;
+    if (pb.len != 16 * 8 || vb.len != V * 24 || fb.len != F * 24 || F >= ((Py_ssize_t)1 << 31)) {
+        PyErr_SetString(PyExc_ValueError, "axis_grid: bad shapes");
+        goto done;
+    }
+    {
+        const double *p = (const double *)pb.buf;
+        AxisPrep P = {(const double *)vb.buf, (const int64_t *)fb.buf, (int)p[0], (int)p[1], (int)p[2], p[3], p[4],
+                      p[5], p[6], p[7], p[8], p[9], p[10], (int)p[11]};
+        const double lo_a = p[12], lo_b = p[13], hi_a = p[14], hi_b = p[15];
+        if (P.axis < 0 || P.axis > 2 || P.la < 0 || P.la > 2 || P.lb < 0 || P.lb > 2 || !(P.cell > 0.0)
+            || P.nsteps < 1 || P.nsteps > 30 || !(hi_a >= lo_a) || !(hi_b >= lo_b)) {
+            PyErr_SetString(PyExc_ValueError, "axis_grid: bad parameters");
+            goto done;
+        }
+        for (Py_ssize_t k = 0; k < 3 * F; k++)
+            if (P.fc[k] < 0 || P.fc[k] >= V) {
+                PyErr_SetString(PyExc_ValueError, "axis_grid: a face's corner lies outside the vertices");
+                goto done;
+            }
+        tab_b = PyBytes_FromStringAndSize(NULL, F * 16 * 8);
+        if (tab_b == NULL)
+            goto done;
+        double *tab = (double *)PyBytes_AS_STRING(tab_b);
+        Py_ssize_t nbad = 0;
+        double mmax = 0.0;
+        Py_BEGIN_ALLOW_THREADS  /* the arithmetic without the GIL: a helper thread may build while others run */
+        for (Py_ssize_t i = 0; i < F; i++) {
+            const int st = axis_row(&P, i, tab + 16 * i);
+            nbad += st == 2;
+            if (st == 1)
+                mmax = HI_(mmax, tab[16 * i + 14]);
+        }
+        Py_END_ALLOW_THREADS
+        bad_b = PyBytes_FromStringAndSize(NULL, nbad * 64);
+        if (bad_b == NULL)
+            goto done;
+        double *bad = (double *)PyBytes_AS_STRING(bad_b);
+        for (Py_ssize_t i = 0, k = 0; i < F; i++)
+            if (tab[16 * i + 15] == 2.0) {  /* id, the corners' lateral coordinates, float64's own error */
+                double *row = bad + 8 * k++;
+                row[0] = (double)i;
+                for (int v = 0; v < 3; v++) {
+                    row[1 + 2 * v] = P.vs[3 * P.fc[3 * i + v] + P.la];
+                    row[2 + 2 * v] = P.vs[3 * P.fc[3 * i + v] + P.lb];
+                }
+                row[7] = tab[16 * i + 14];
+            }
+        /* the grid: the corners' box grown by the largest margin and a cell */
+        const double edge = mmax + P.cell, g0a = lo_a - edge, g0b = lo_b - edge;
+        const double fa = ceil((hi_a + edge - g0a) / P.cell), fb_ = ceil((hi_b + edge - g0b) / P.cell);
+        if (!(fa >= 1.0 && fb_ >= 1.0 && fa * fb_ < (double)((Py_ssize_t)1 << 28))) {
+            PyErr_SetString(PyExc_ValueError, "axis_grid: too many cells");
+            goto done;
+        }
+        const Py_ssize_t na = (Py_ssize_t)fa, nb = (Py_ssize_t)fb_, ncell = na * nb;
+        start_b = PyBytes_FromStringAndSize(NULL, (ncell + 1) * 4);
+        cursor = (int32_t *)malloc(sizeof(int32_t) * (size_t)ncell);
+        if (start_b == NULL || cursor == NULL) {
+            if (!PyErr_Occurred())
+                PyErr_NoMemory();
+            goto done;
+        }
+        int32_t *cs = (int32_t *)PyBytes_AS_STRING(start_b), *ct = NULL;
+        memset(cs, 0, (size_t)(ncell + 1) * 4);
+        for (int pass = 0; pass < 2; pass++) {  /* count, then fill */
+            if (pass == 1) {
+                for (Py_ssize_t c = 0; c < ncell; c++)
+                    cs[c + 1] += cs[c];
+                tri_b = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)cs[ncell] * 4);
+                if (tri_b == NULL)
+                    goto done;
+                ct = (int32_t *)PyBytes_AS_STRING(tri_b);
+                memcpy(cursor, cs, sizeof(int32_t) * (size_t)ncell);
+            }
+            int64_t total = 0;
+            Py_BEGIN_ALLOW_THREADS
+            for (Py_ssize_t i = 0; i < F; i++)
+                if (tab[16 * i + 15] == 1.0)
+                    total += axis_cells(&P, i, tab + 16 * i, g0a, g0b, na, nb, pass, cs, cursor, ct);
+            Py_END_ALLOW_THREADS
+            if (pass == 0 && total >= ((int64_t)1 << 30)) {
+                PyErr_SetString(PyExc_ValueError, "axis_grid: too many cell entries");
+                goto done;
+            }
+        }
+        result = Py_BuildValue("(OOOOddnn)", tab_b, start_b, tri_b, bad_b, g0a, g0b, na, nb);
+    }
+done:
+    free(cursor);
+    Py_XDECREF(tab_b);
+    Py_XDECREF(start_b);
+    Py_XDECREF(tri_b);
+    Py_XDECREF(bad_b);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&fb);
+    PyBuffer_Release(&pb);
+    return result;
+}
+#undef LO_
+#undef HI_
+
 /* --- time laws (trajectory.timing, the trapezoid) ----------------------------------------------- */
 
 /* libm's pow, called: compilers fold pow(x, 2.0) into x * x, which differs from glibc's pow in the last
@@ -1370,6 +1838,10 @@ static PyMethodDef methods[] = {
     {"speed_accel", speed_accel, METH_VARARGS, "speed_accel(t0, v0, a0, jerk, dur, duration, t, hint, v, a) -> None"},
     {"plane_rays", plane_rays, METH_VARARGS, "plane_rays(c, e1, e2, centre, axis, diag, d, origins) -> 1 or 0"},
     {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},
+    {"axis_cast", axis_cast, METH_VARARGS,
+     "axis_cast(tab, cell_start, cell_tri, bad, grid, o, origin, scale, axes, start, stop, out) -> uncertain rays"},
+    {"axis_grid", axis_grid, METH_VARARGS,
+     "axis_grid(vs, faces, p) -> (tab, cell_start, cell_tri, bad, g0a, g0b, na, nb)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastgeom",

@@ -4,6 +4,12 @@ Points are put on a mesh by casting rays along a known direction (default
 -z) and taking the first hit; this is exact (the hit lies on a triangle) and,
 with ``embreex`` installed, about 50x faster than trimesh's own ray engine
 (NOTES.md).  ``closest_point`` is avoided: it is slow and sometimes wrong.
+
+Large casts along an axis (a plan's rays) go through a compiled grid of the
+triangles' projections first (:class:`_AxisCaster`), which answers only the
+rays whose first hit embree's float32 arithmetic cannot decide otherwise and
+hands the rest (about 2 % on the die) to embree: the same triangle ids, so
+the same points, at about a third of embree's cost a ray.
 """
 
 from __future__ import annotations
@@ -224,6 +230,8 @@ class MeshSurface(Surface):
 
     #: chart points from which :meth:`project_plane` takes its compiled path
     PLANE_MIN_POINTS = 10_000
+    #: (rays, rays handed to embree) of the last cast through the compiled caster (:class:`_AxisCaster`)
+    _cast_stats: tuple[int, int] | None = None
 
     def project_plane(self, chart_mm: FloatArray, e1: FloatArray, e2: FloatArray, direction: Any, normal: str,
                       strict: bool) -> SurfaceSample | None:
@@ -247,9 +255,12 @@ class MeshSurface(Surface):
         lo, hi = self.bounds_mm
         centre, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo)) + 1.0
         origins = np.empty((len(c), 3))
-        if not _fg.plane_rays(np.ascontiguousarray(c), np.ascontiguousarray(e1, dtype=float),
-                              np.ascontiguousarray(e2, dtype=float), np.ascontiguousarray(centre, dtype=float),
-                              int(nz[0]), diag, d, origins):
+        cc, ctr = np.ascontiguousarray(c), np.ascontiguousarray(centre, dtype=float)
+        e1c, e2c = np.ascontiguousarray(e1, dtype=float), np.ascontiguousarray(e2, dtype=float)
+        ok: list[int] = []  # by pieces of rows, on two threads where allowed (rows are independent)
+        _split_rows(lambda a, b: ok.append(_fg.plane_rays(cc[a:b], e1c, e2c, ctr, int(nz[0]), diag, d, origins[a:b])),
+                    len(c))
+        if not all(ok):
             return None
         tri = self._first_hits(origins, d)
         hit = tri >= 0
@@ -278,7 +289,15 @@ class MeshSurface(Surface):
         if scene is not None and hasattr(scene, "run"):
             # trimesh unitizes each (n, 3) row this way; one row gives the same bits
             du = unitize_rows(d[None, :])
-            return np.asarray(scene.run(origins, np.broadcast_to(du, (n, 3))), dtype=np.int64)
+            caster = self._caster(scene, d, build=n >= CAST_BUILD_RAYS) if n >= CAST_MIN_RAYS else None
+            if caster is None:
+                return np.asarray(scene.run(origins, np.broadcast_to(du, (n, 3))), dtype=np.int64)
+            tri, unsure = caster.cast(origins)
+            self._cast_stats = (n, unsure)
+            if unsure:  # embree itself where the compiled answer is not certain
+                rays = np.flatnonzero(tri < 0)
+                tri[rays] = scene.run(origins[rays], np.broadcast_to(du, (len(rays), 3)))
+            return tri
         idx_tri, idx_ray = ray.intersects_id(origins, np.broadcast_to(d, (n, 3)), multiple_hits=False,
                                              return_locations=False)
         idx_tri, idx_ray = np.asarray(idx_tri, np.int64), np.asarray(idx_ray, np.int64)
@@ -290,6 +309,73 @@ class MeshSurface(Surface):
             idx_ray, idx_tri = idx_ray[first], idx_tri[first]
         tri[idx_ray] = idx_tri
         return tri
+
+    def _caster(self, scene: Any, d: FloatArray, build: bool = True) -> "_AxisCaster | None":
+        """The compiled caster of rays along ``d`` (an axis, +-1) for embree's ``scene`` (its scaled frame), built
+        once per direction (where ``build``) and kept; None where ``d`` is not along an axis, without the
+        compiled module, where the mesh does not suit it, or not built yet (embree then casts every ray)."""
+        nz = np.flatnonzero(d)
+        origin, scale = getattr(scene, "origin", None), getattr(scene, "scale", None)
+        if _fg is None or not hasattr(_fg, "axis_grid") or len(nz) != 1 or abs(float(d[nz[0]])) != 1.0 \
+                or origin is None or scale is None:
+            return None
+        key = (int(nz[0]), float(d[nz[0]]), np.asarray(origin, dtype=np.float64).tobytes(), float(scale))
+        cache = getattr(self, "_casters", None)
+        if cache is None:
+            cache = self._casters = {}
+        pending = getattr(self, "_cast_pending", {}).get(key)
+        if pending is not None and (build or not pending.is_alive()):  # built on a helper thread: wait for it
+            pending.join()
+            self._cast_pending.pop(key, None)
+        if key not in cache:
+            if not build:
+                return None
+            cache[key] = self._build_caster(key)
+        return cache[key]
+
+    def _build_caster(self, key: tuple[int, float, bytes, float]) -> "_AxisCaster | None":
+        try:
+            return _AxisCaster(self._vertices, self._faces, np.frombuffer(key[2], dtype=np.float64).copy(), key[3],
+                               key[0], key[1])
+        except ValueError:  # a mesh the caster does not suit: embree casts every ray
+            return None
+
+    def prepare_cast(self, direction: Any, rays: int) -> None:
+        """Start building the compiled caster of rays along ``direction`` (an axis) on a helper thread, where
+        one is allowed and a plan is about to cast ``rays`` rays in one go, as many as repay it
+        (:data:`CAST_BUILD_RAYS`): it is then ready, or nearly, when that cast needs it, instead of being built
+        then.  Casts before it is ready go to embree; the ids are the same either way.  A no-op otherwise."""
+        d = np.asarray(direction, dtype=float)
+        if _fg is None or not hasattr(_fg, "axis_grid") or d.shape != (3,) or rays < CAST_BUILD_RAYS:
+            return
+        nz = np.flatnonzero(d)
+        if len(nz) != 1 or abs(float(d[nz[0]])) == 0.0:
+            return
+        from ..threads import helper_allowed
+
+        if not helper_allowed():
+            return
+        # the frame embree's scene uses (_EmbreeScene and trimesh's ray_pyembree alike): the key _caster will ask
+        origin = np.array(self._vertices, dtype=np.float64).min(axis=0)
+        scale = float(100.0 / self._scale if self._scale >= _TRIMESH_TOL_ZERO else 100.0)
+        key = (int(nz[0]), 1.0 if d[nz[0]] > 0 else -1.0, origin.tobytes(), scale)
+        cache = getattr(self, "_casters", None)
+        if cache is None:
+            cache = self._casters = {}
+        pending = getattr(self, "_cast_pending", None)
+        if pending is None:
+            pending = self._cast_pending = {}
+        if key in cache or key in pending:
+            return
+        import threading
+
+        def run() -> None:
+            built = self._build_caster(key)
+            cache.setdefault(key, built)
+
+        t = threading.Thread(target=run, name="finplan-caster", daemon=True)
+        pending[key] = t
+        t.start()
 
     def _ray_t(self, tri: IntArray, o: FloatArray, d: FloatArray) -> FloatArray:
         """(m,) ray parameter of the hit on the plane of triangle ``tri`` from ``o`` (m, 3) along ``d`` [mm]."""
@@ -454,6 +540,100 @@ def _split_rows(fn: Any, m: int) -> None:
     from ..threads import on_threads, row_pieces
 
     on_threads(lambda piece: fn(*piece), row_pieces(m, THREAD_MIN_ROWS))
+
+
+#: rays from which MeshSurface._first_hits casts rays along an axis through the compiled grid (:class:`_AxisCaster`),
+#: once it is built, and rays of one cast from which it is built (its build, about 5 ms for the 28,800-face die,
+#: costs what it saves on some 60,000 rays: a smaller plan leaves every ray to embree, as before)
+CAST_MIN_RAYS = 1_024
+CAST_BUILD_RAYS = 60_000
+#: the compiled caster's error factors (see :class:`_AxisCaster`): edge tests (rounding, arithmetic), embree's t
+_K_DELTA, _K_EPS, _K_T = 32.0, 8.0, 64.0
+#: at most this many triangles outside the grid (tested by every ray); more, and embree answers alone
+_BAD_MAX = 64
+
+
+class _AxisCaster:
+    """The first hits of rays along one axis direction, where they are certain to be embree's.
+
+    Rays along an axis from outside the box hit the triangle whose projection covers the ray, the nearest
+    along it.  The triangles' projections (in embree's scaled coordinates: ``(x - origin) * scale``, which
+    embree gets rounded to float32) are binned in a 2-D grid; per ray the compiled pass
+    (``_fastgeom.axis_cast``) tests its cell's triangles in float64 and answers only where embree's float32
+    arithmetic cannot answer otherwise: the ray lies inside one triangle's projection, and outside every
+    other's, by more than a bound on how far embree's edge tests can differ (the float32 rounding of the
+    corners and the ray, at most ``delta`` each, and the arithmetic, ``eps32`` times the squared distances;
+    factors :data:`_K_DELTA`, :data:`_K_EPS`), and that triangle's depth interval lies strictly before
+    every other candidate's (rounding, hits outside the corners, and embree's t, factor :data:`_K_T`).  A
+    triangle too thin for those bounds (a wall seen edge-on) makes its rays uncertain; one whose three
+    float32 corners share a lateral coordinate is never hit (embree's denominator is exactly zero).  Every
+    uncertain ray (near an edge or a corner, near-equal depths, a miss, outside the grid) is cast by embree
+    itself, so the ids are embree's (tests/test_perf_path6.py).
+
+    A triangle is binned into the cells its lateral box, grown by its margin, meets (less those beyond one of
+    its edge lines by more than the margin), after a check that farther away its edge functions are robustly
+    mixed everywhere in the grid (the bound grows with the distance, so this is checked at both ends of the
+    range of distances: the margin of the edge functions is concave in it); a triangle failing the check for
+    every margin tried is tested by every ray (at most :data:`_BAD_MAX`, or the caster is not built: a mesh
+    seen edge-on, such as a height field along x or y).  Built once per surface and direction (about 5 ms for
+    the 28,800-face die) and kept on the surface.
+    """
+
+    #: grid cells per (live) triangle
+    CELLS_PER_TRIANGLE = 4.0
+
+    def __init__(self, vertices: FloatArray, faces: IntArray, origin: FloatArray, scale: float, axis: int,
+                 sign: float) -> None:
+        la, lb = [k for k in range(3) if k != axis]
+        vs = np.ascontiguousarray((np.asarray(vertices, dtype=np.float64) - origin) * scale)  # embree's, in float64
+        f = np.ascontiguousarray(faces, dtype=np.int64)
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise ValueError("no triangle to bin")
+        lo, hi = vs.min(axis=0)[[la, lb]], vs.max(axis=0)[[la, lb]]  # the corners' box (or a larger one)
+        ext = float(np.max(hi - lo))
+        if not ext > 0.0:
+            raise ValueError("no extent to bin")
+        # cells: about CELLS_PER_TRIANGLE per triangle; a triangle's box grows by its margin, the smallest of
+        # a sixteenth of a cell to 16 cells that passes the bin check (axis_grid); the bounds below hold in a
+        # grid grown by the largest margin tried, so in the one axis_grid makes
+        cell = float(np.sqrt(np.prod(np.maximum(hi - lo, ext / 64.0)) / (self.CELLS_PER_TRIANGLE * len(f))))
+        m0, nsteps = cell / 16.0, 9
+        pad = 2.0 * m0 * 2.0 ** (nsteps - 1) + cell
+        span = (hi - lo) + 2.0 * pad + cell
+        vmax = float(np.max(np.abs(np.concatenate([lo - pad, lo - pad + span]))))  # every ray answered is there
+        delta = 2.0 ** -23 * vmax  # float32 rounding of a lateral coordinate (a corner or a ray), at most
+        vmax3 = float(np.max(np.abs(vs)))
+        p = np.array([axis, la, lb, sign, delta, _K_DELTA, _K_EPS, cell, float(np.hypot(*span)), vmax, m0, nsteps,
+                      lo[0], lo[1], hi[0], hi[1]], dtype=np.float64)
+        tab, starts, tris, bad, g0a, g0b, na, nb = _fg.axis_grid(vs, f, p)
+        self.bad = np.frombuffer(bad, dtype=np.float64).reshape(-1, 8)  # id, corners, own error
+        if len(self.bad) > _BAD_MAX:
+            raise ValueError("too many triangles outside the grid")
+        self.tab = np.frombuffer(tab, dtype=np.float64).reshape(len(f), 16)
+        self.cell_start = np.frombuffer(starts, dtype=np.int32)
+        self.cell_tri = np.frombuffer(tris, dtype=np.int32)
+        if len(self.cell_tri) == 0:
+            raise ValueError("no triangle to bin")
+        # |corner - ray origin| <= the sum of their coordinates' magnitudes: |s of the ray| + this
+        cfix = 3.0 * vmax3 + 2.0 * vmax
+        self.grid = np.array([g0a, g0b, 1.0 / cell, float(na), float(nb), 2.0 ** -23 * vmax3, cfix, _K_T, delta,
+                              _K_DELTA, _K_EPS])
+        self.axes = np.array([axis, la, lb, int(sign)], dtype=np.int64)
+        self.origin = np.ascontiguousarray(origin, dtype=np.float64)
+        self.scale = float(scale)
+
+    def cast(self, origins: FloatArray) -> tuple[IntArray, int]:
+        """(n,) int64 first hits where certain, -1 elsewhere, and how many are uncertain."""
+        o = np.ascontiguousarray(origins, dtype=np.float64)
+        out = np.empty(len(o), dtype=np.int64)
+        unsure = [0]
+
+        def piece(a: int, b: int) -> None:
+            unsure.append(_fg.axis_cast(self.tab, self.cell_start, self.cell_tri, self.bad, self.grid, o,
+                                        self.origin, self.scale, self.axes, a, b, out))
+
+        _split_rows(piece, len(o))
+        return out, int(sum(unsure))
 
 
 def unitize_rows(vectors: FloatArray) -> FloatArray:

@@ -134,6 +134,9 @@ def generate(surface: "Surface", path: "PathSpec", tool: "ToolSpec") -> "Toolpat
     chart = make_chart(surface, path)
     (a0, b0), (a1, b1) = chart.box
     n = 2 ** path.order
+    prepare = getattr(chart, "prepare", None)  # a mesh's caster built beside the layout (PlaneChart.prepare)
+    if prepare is not None:
+        prepare(n * n)
     mid = (np.arange(n) + 0.5) / n
     along_a = length_map(chart, (1.0, 0.0), (0.0, 1.0), (a0, a1), (b0, b1))
     along_b = length_map(chart, (0.0, 1.0), (1.0, 0.0), (b0, b1), (a0, a1))

@@ -345,6 +345,12 @@ class PlaneChart(Chart):
             out[:, k] = a * self.e1[k] + b * self.e2[k]
         return out
 
+    def prepare(self, points: int) -> None:
+        """A hint: about ``points`` chart points will be sampled in one go (a mesh may get its caster ready)."""
+        prepare = getattr(self.surface, "prepare_cast", None) if not self.surface.is_parametric else None
+        if prepare is not None:
+            prepare(self.direction, points)
+
     def sample(self, chart_mm: Any, strict: bool = True) -> "SurfaceSample":
         c = np.asarray(chart_mm, float).reshape(-1, 2)
         if not self.surface.is_parametric:
