@@ -20,6 +20,7 @@ YAML surface spec (``kind`` picks the form)::
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -167,10 +168,21 @@ def load_geomdl_json(path: str | Path) -> NurbsSurface:
         raise SurfaceError(f"{p}: control_points.points: need size_u x size_v = {size_u * size_v} "
                            f"[x, y, z] points, got an array of shape {net.shape}")
     net = net.reshape(size_u, size_v, 3)  # geomdl stores the net u-major
+    for name, values in (("control_points.points", pts), ("control_points.weights", weights),
+                         ("knotvector_u", ku), ("knotvector_v", kv)):
+        if values is not None and not _all_numbers(values):
+            raise SurfaceError(f"{p}: {name}: must hold numbers only (not text, true/false or null)")
     if weights is not None and data.get("rational") is False:
+        # a non-rational surface's weights are not used, but geomdl (the reader of record) refuses the file
+        # unless there is a number for every control point
+        count = np.asarray(weights, dtype=float).size
+        if count != size_u * size_v:
+            raise SurfaceError(f"{p}: control_points.weights: need size_u x size_v = {size_u * size_v} values, "
+                               f"got {count}")
         weights = None
     surf = NurbsSurface(deg_u, deg_v, ku, kv, net, weights, source=str(p))
-    _check_geomdl_reads(p, doc)
+    if os.environ.get("FINPLAN_CHECK_GEOMDL") == "1":
+        _check_geomdl_reads(p, doc)
     return surf
 
 
@@ -187,6 +199,19 @@ def _parse_json(p: Path, text: str) -> Any:
         raise SurfaceError(f"{p}: not valid JSON for finplan ({str(exc).split(':')[0]})") from None
 
 
+def _all_numbers(values: Any) -> bool:
+    """Whether ``values`` (a list, maybe nested) holds JSON numbers only: no text, booleans or nulls
+    (``np.asarray(..., dtype=float)`` would read "1.5" and true as numbers; geomdl does not)."""
+    stack = [values]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            return False
+    return True
+
+
 def _net_size(p: Path, data: dict, key: str) -> int:
     value = data[key]
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -195,7 +220,11 @@ def _net_size(p: Path, data: dict, key: str) -> int:
 
 
 def _check_geomdl_reads(p: Path, doc: dict) -> None:
-    """geomdl is the reader of record: make sure it accepts the file too."""
+    """geomdl is the reader of record: make sure it accepts the file too.
+
+    A cross-check, not the default path (importing geomdl is 12 ms of every command on a JSON
+    surface): finplan's own checks refuse every file geomdl refuses (tests/test_geomdl_reads.py
+    mutates the shipped surfaces to show it); ``FINPLAN_CHECK_GEOMDL=1`` runs it at every load."""
     from geomdl import exchange
 
     try:
