@@ -249,7 +249,14 @@ def check_finite(traj: "Trajectory") -> list[LimitViolation]:
     p = np.asarray(traj.points_mm, float).reshape(n, -1)
     for quantity, values in (("position", p), ("orientation", traj.quats_wxyz), ("time", t),
                              ("feed", traj.feed_mm_s)):
-        bad = ~np.isfinite(np.asarray(values, float).reshape(n, -1)).all(axis=1)
+        values = np.asarray(values, float)
+        # a sum of finite numbers is never NaN; a NaN or an infinity among them makes the sum non-finite:
+        # one pass without temporaries answers the usual case (an overflow only sends it on to the search)
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = np.add.reduce(values, axis=None)
+        if np.isfinite(total):
+            continue
+        bad = ~np.isfinite(values.reshape(n, -1)).all(axis=1)
         if bad.any():
             i = int(np.argmax(bad))
             out.append(LimitViolation(quantity, float("nan"), float("nan"), "", FINITE_KEY, i,

@@ -10,16 +10,34 @@
 * :mod:`.analysis` - the whole chain on a results table (:func:`analyze`)
 * :mod:`.plots` - main-effects and interaction plots (matplotlib, optional)
 
-Only numpy is imported here; pandas, scipy and statsmodels load when used.
+Nothing is imported here until a name is used; pandas, scipy and statsmodels load when used.
 """
 
 from __future__ import annotations
 
-from .analysis import Analysis, analyze, read_results
-from .arrays import ARRAYS, OrthogonalArray, get_array, interaction_column
-from .design import Design, DesignRun, Factor, level_label, load_factor_file, make_design, outer_array, smallest_array
-from .snr import GOALS, sn_ratio
-from .spec import ExperimentSpec
+import importlib
+from typing import Any
+
+#: each public name -> the submodule that defines it, imported on first use (PEP 562), so that
+#: ``finplan.doe.spec`` (which every recipe load needs) does not pull in the analysis and design code
+_WHERE = {"Analysis": "analysis", "analyze": "analysis", "read_results": "analysis",
+          "ARRAYS": "arrays", "OrthogonalArray": "arrays", "get_array": "arrays", "interaction_column": "arrays",
+          "Design": "design", "DesignRun": "design", "Factor": "design", "level_label": "design",
+          "load_factor_file": "design", "make_design": "design", "outer_array": "design",
+          "smallest_array": "design", "GOALS": "snr", "sn_ratio": "snr", "ExperimentSpec": "spec"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))
+
 
 __all__ = ["ARRAYS", "Analysis", "Design", "DesignRun", "ExperimentSpec", "Factor", "GOALS", "OrthogonalArray",
            "analyze", "get_array", "interaction_column", "level_label", "load_factor_file", "make_design",

@@ -17,12 +17,34 @@ import numpy as np
 from ..errors import unknown_name
 from .base import Arm
 from .spec import RobotSpec
-from .ur import UrArm, ur5e, ur10
 
 __all__ = ["ARMS", "Arm", "RobotSpec", "UrArm", "load_arm"]
 
+
+def _built_in(name: str) -> Callable[[], Arm]:
+    """The factory ``finplan.robots.ur.<name>``, its module imported at the first call (a recipe load
+    imports this package for the ``robot:`` grammar; the arms' data load only when an arm is made)."""
+
+    def make() -> Arm:
+        from . import ur
+
+        return getattr(ur, name)()
+
+    make.__name__ = make.__qualname__ = name
+    make.__doc__ = f"The built-in {name} arm (finplan.robots.ur.{name})."
+    return make
+
+
 #: built-in arm models: name -> factory
-ARMS: dict[str, Callable[[], Arm]] = {"ur10": ur10, "ur5e": ur5e}
+ARMS: dict[str, Callable[[], Arm]] = {"ur10": _built_in("ur10"), "ur5e": _built_in("ur5e")}
+
+
+def __getattr__(name: str) -> object:
+    if name in ("UrArm", "ur5e", "ur10"):  # finplan.robots.ur's, imported on first use
+        from . import ur
+
+        return getattr(ur, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load_arm(spec: RobotSpec, base_dir: str | os.PathLike[str] = ".") -> Arm:

@@ -166,7 +166,9 @@ def point_to_polylines_mm(p: FloatArray, lines: FloatArray) -> FloatArray:
 
 def _every(n: int, most: int) -> np.ndarray:
     """Up to ``most`` indices spread evenly over range(n)."""
-    return np.unique(np.round(np.linspace(0, n - 1, min(n, most))).astype(np.int64))
+    i = np.round(np.linspace(0, n - 1, min(n, most))).astype(np.int64)  # non-decreasing
+    # np.unique's answer, without its import of numpy.ma (5 ms of every command)
+    return i[np.r_[True, i[1:] != i[:-1]]] if len(i) else i
 
 
 def pass_gaps_mm(chart: "Chart", offsets: FloatArray, t_dir: FloatArray, n_dir: FloatArray,
