@@ -16,8 +16,11 @@ before and after.
    fresh process that has set its heap as the command does
    (:func:`finplan.trajectory.heap.keep_freed_memory`), timed inside that
    process (start-up, imports and the recipe's loading left out: they are the
-   command's fixed costs).  The first plan of a process pays the page faults of
-   its arrays' first use, which a second ``plan()`` in a warm process does not;
+   command's fixed costs), with one BLAS thread as the console script sets.
+   The first plan of a process pays the page faults of its arrays' first use
+   (a helper thread takes most of them on a resampled path:
+   :func:`finplan.trajectory.heap.populate_ahead`), which a second ``plan()``
+   in a warm process does not;
    the warm in-process plan is printed beside it, with the ratios to it.
 2. The marginal cost per path point of the command (order 8 less order 5,
    over the points added) against geomdl's evaluation of one point and normal
@@ -48,7 +51,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# the references in the commands' conditions: the console script sets one BLAS thread unless the user set
+# it (OpenBLAS's idle threads spin on the CPU the plan's helper threads need); so do the plan alone here
+# and in its subprocess, before numpy is imported
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
@@ -114,6 +122,11 @@ print(time.perf_counter() - t, time.process_time() - c)
 '''
 
 
+#: what ``finplan path generate`` imports before its plan: the start-up every command pays
+STARTUP_IMPORTS = ("import finplan.cli._apps, finplan.cli.path, finplan.recipe, finplan.planning, "
+                   "finplan.program, finplan.trajectory.heap, finplan.fileio")
+
+
 def plan_alone(recipe: Path, order: int) -> tuple[float, float]:
     """Wall and CPU time [s] of the first ``plan()`` of a fresh process (see :data:`PLAN_ALONE`)."""
     proc = subprocess.run([sys.executable, "-c", PLAN_ALONE, str(recipe), str(order)], capture_output=True,
@@ -155,6 +168,7 @@ def bench_writers(tmp: Path, repeat: int) -> dict:
     fns.update({ext: (lambda c=c: run(c)) for ext, c in cmds.items()})
     fns["o5.csv"] = lambda: run(generate_cmd(NURBS_RECIPE, 5, tmp / "o5.csv"))
     fns["o5.parquet"] = lambda: run(generate_cmd(NURBS_RECIPE, 5, tmp / "o5.parquet"))
+    fns["imports"] = lambda: run([sys.executable, "-c", STARTUP_IMPORTS])
     fns["pyarrow"] = lambda: pq.write_table(parquet_table(tr), tmp / "bare.parquet", compression="snappy",
                                             use_dictionary=False)
     t = best_of_each(fns, repeat)
@@ -176,6 +190,11 @@ def bench_writers(tmp: Path, repeat: int) -> dict:
           f"(the CSV command less the plan: {t['.csv'] - t['plan']:.3f} s, start-up and imports included)")
     print(f"    bare pyarrow write_table of the same arrays: {t['pyarrow']:.3f} s "
           f"(the Parquet command less the plan: {t['.parquet'] - t['plan']:.3f} s)")
+    print(f"    the command's start-up alone (a python process importing what path generate imports before "
+          f"its plan): {t['imports']:.3f} s; so the Parquet command less the plan and the start-up: "
+          f"{t['.parquet'] - t['plan'] - t['imports']:.3f} s (the recipe's loading, the write beside the limits "
+          f"gate, the fsync, the replacement of the previous file, the exit); CSV: "
+          f"{t['.csv'] - t['plan'] - t['imports']:.3f} s")
     cpu_warm = min(cpu_time(lambda: plan(r8)) for _ in range(2))
     cpu_plan = min(fresh["cpu"])
     cpu = {ext: min(cpu_time(lambda c=c: run(c), children=True) for _ in range(2)) for ext, c in cmds.items()}

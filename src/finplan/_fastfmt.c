@@ -53,8 +53,31 @@ static void init_pairs(void) {
     }
 }
 
+/* the digits of v < 10^4 written in place (no leading zeros; "0" for 0); returns the count */
+static inline int put_small(char *dst, uint32_t v) {
+    if (v < 10) {
+        dst[0] = (char)('0' + v);
+        return 1;
+    }
+    if (v < 100) {
+        memcpy(dst, DIGIT_PAIRS + 2 * v, 2);
+        return 2;
+    }
+    uint32_t hi = v / 100, lo = v - 100 * hi;
+    if (v < 1000) {
+        dst[0] = (char)('0' + hi);
+        memcpy(dst + 1, DIGIT_PAIRS + 2 * lo, 2);
+        return 3;
+    }
+    memcpy(dst, DIGIT_PAIRS + 2 * hi, 2);
+    memcpy(dst + 2, DIGIT_PAIRS + 2 * lo, 2);
+    return 4;
+}
+
 /* the decimal digits of u (no leading zeros; "0" for 0) at dst; returns the count */
 static inline int put_uint(char *dst, uint64_t u) {
+    if (u < 10000)
+        return put_small(dst, (uint32_t)u);
     char tmp[24];
     int n = 0;
     while (u >= 100) {
@@ -100,13 +123,32 @@ static inline double spacing_up(double p) {
     return next - p;
 }
 
+/* exactly 6 digits of f < 10^6, zero-filled on the left, in 32-bit arithmetic */
+static inline void put_six(char *dst, uint32_t f) {
+    uint32_t a = f / 10000, r = f - 10000 * a;
+    uint32_t b = r / 100, c = r - 100 * b;
+    memcpy(dst, DIGIT_PAIRS + 2 * a, 2);
+    memcpy(dst + 2, DIGIT_PAIRS + 2 * b, 2);
+    memcpy(dst + 4, DIGIT_PAIRS + 2 * c, 2);
+}
+
 /* the digits of q = rint(|x| 10^d) as '<int>.<d digits>' (scale = 10^d); a constant scale lets
    the compiler turn the division into a multiplication */
 static inline int put_scaled(char *dst, uint64_t u, uint64_t scale, int d) {
-    int n = put_uint(dst, u / scale);
+    const uint64_t ip = u / scale;
+    int n = put_uint(dst, ip);
     dst[n++] = '.';
-    put_fixed_width(dst + n, u % scale, d);
+    put_fixed_width(dst + n, u - ip * scale, d);
     return n + d;
+}
+
+/* put_scaled for d = 6, the decimals of every trajectory column: the same text */
+static inline int put_scaled6(char *dst, uint64_t u) {
+    const uint64_t ip = u / 1000000u;
+    int n = put_uint(dst, ip);
+    dst[n++] = '.';
+    put_six(dst + n, (uint32_t)(u - ip * 1000000u));
+    return n + 6;
 }
 
 /* '%.<d>f' % x at dst (nothing for NaN); returns the bytes written */
@@ -126,7 +168,7 @@ static inline int put_fixed(char *dst, double x, int d, int exact) {
                 dst[n++] = '-';
             switch (d) {
             case 0: return n + put_uint(dst + n, u);
-            case 6: return n + put_scaled(dst + n, u, 1000000u, 6);
+            case 6: return n + put_scaled6(dst + n, u);
             case 7: return n + put_scaled(dst + n, u, 10000000u, 7);
             case 8: return n + put_scaled(dst + n, u, 100000000u, 8);
             case 9: return n + put_scaled(dst + n, u, 1000000000u, 9);

@@ -50,9 +50,17 @@ def plan(recipe: "Recipe") -> Plan:
     from .geometry import load_surface
     from .toolpaths import generate_toolpath
     from .trajectory.build import build_trajectory, motion_for
+    from .trajectory.heap import populate_ahead
 
-    surface = load_surface(recipe.surface) if recipe.surface is not None else None  # optional for a program path
-    toolpath = generate_toolpath(surface, recipe.path, recipe.tool)
+    # a one-shot command: a helper thread takes the page faults of the toolpath's arrays while the surface
+    # loads and the path is laid out (finplan.trajectory.heap.populate_ahead; the trajectory's have their own)
+    populate = populate_ahead(_toolpath_heap_bytes(recipe))
+    try:
+        surface = load_surface(recipe.surface) if recipe.surface is not None else None  # optional for a program path
+        toolpath = generate_toolpath(surface, recipe.path, recipe.tool)
+    finally:
+        if populate is not None:
+            populate.stop()
     if recipe.path.pattern == "program":  # timed by its F words, or re-planned (motion.replan)
         from .toolpaths.program import program_trajectory
 
@@ -65,3 +73,22 @@ def plan(recipe: "Recipe") -> Plan:
         trajectory = fit_to_robot(trajectory, recipe, surface)
     trajectory.meta["name"] = recipe.name
     return Plan(recipe, surface, toolpath, trajectory)
+
+
+#: the heap a Hilbert toolpath's arrays take per cell while it is laid out and projected: the die STL's
+#: order 9 faults in 9,700-10,600 pages of 4 KiB for its 262,144 cells (150-165 B a cell)
+HEAP_BYTES_PER_CELL = 150
+
+
+def _toolpath_heap_bytes(recipe: "Recipe") -> float:
+    """About how much fresh heap the toolpath of ``recipe`` takes [bytes]: known before it is made for a
+    Hilbert path (4^order cells), else 0 (no helper thread)."""
+    path = recipe.path
+    if path.pattern != "hilbert":
+        return 0.0
+    from .toolpaths.hilbert import MAX_ORDER
+    try:
+        order = int(path.order)
+    except (TypeError, ValueError, OverflowError):  # a bad order is the toolpath's to refuse
+        return 0.0
+    return float(4 ** order) * HEAP_BYTES_PER_CELL if 1 <= order <= MAX_ORDER else 0.0

@@ -216,8 +216,6 @@ class LocalExecutor:
                  startup_timeout_s: float | None = STARTUP_TIMEOUT_S) -> None:
         import multiprocessing as mp
 
-        from .runner import WARM_MODULES
-
         if jobs < 1:
             raise InputError(f"--jobs: must be >= 1, got {jobs}")
         self.jobs = jobs
@@ -230,7 +228,7 @@ class LocalExecutor:
                              f"known: {', '.join(mp.get_all_start_methods())}") from None
         if self.start_method == "forkserver":
             # workers fork from a server that has imported the campaign code and what runs need once
-            self.ctx.set_forkserver_preload(["finplan.campaign.runner", *WARM_MODULES])
+            self.ctx.set_forkserver_preload(forkserver_preload())
         self.workers: list[_Worker] = []
 
     def __enter__(self) -> "LocalExecutor":
@@ -423,6 +421,33 @@ def _wait_quiet(futures: list[Any], timeout_s: float | None) -> tuple[set[Any], 
         return set(done), set(pending)
     except TimeoutError:
         return set(), set(futures)
+
+
+def forkserver_preload() -> list[str]:
+    """The modules the local pool's fork server imports once, before it forks the first worker."""
+    from .runner import WARM_MODULES
+
+    return ["finplan.campaign.runner", *WARM_MODULES]
+
+
+def start_local_pool_early(start_method: str | None = None) -> bool:
+    """Start the local pool's fork server now, so that its imports (:func:`forkserver_preload`, about
+    0.5 s) run in that process while this one checks and plans the campaign's runs; the pool made later
+    forks its workers from it.  Returns whether a server was started (only for the ``forkserver``
+    start method; ``spawn`` has no server).  Harmless if no pool follows: the server ends with this
+    process."""
+    method = start_method or default_start_method()
+    if method != "forkserver":
+        return False
+    import multiprocessing as mp
+    from multiprocessing import forkserver
+
+    try:
+        mp.get_context(method).set_forkserver_preload(forkserver_preload())
+        forkserver.ensure_running()
+    except (OSError, ValueError):  # the pool will start it itself, or report why it cannot
+        return False
+    return True
 
 
 def make_executor(name: str, jobs: int = 1, scheduler: str | None = None, start_method: str | None = None) -> Any:

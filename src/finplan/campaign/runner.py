@@ -649,6 +649,10 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
     design = _plan_runs(recipe, max_runs)
     be = resolve_backend(backend)  # fails here (exit 2) for an unknown or broken backend
     name = _backend_name(backend if isinstance(backend, str) else be)
+    if executor == "local":  # its fork server imports what runs need while the runs are checked and planned
+        from .executors import start_local_pool_early
+
+        start_local_pool_early(start_method)
     check_response(recipe, design, be, name)
     # every run's recipe and every distinct plan, before the store is opened and anything runs
     check_runs(recipe, design, be, plans=True, planner=planner)

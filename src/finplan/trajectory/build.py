@@ -13,6 +13,7 @@ from .._types import FloatArray
 from ..tolerances import TOL
 from ..units import deg2rad
 from .model import Trajectory, require_finite
+from .heap import populate_ahead
 from .orientation import squad
 from .timing import PathTiming, junction_speeds, time_moves
 
@@ -103,11 +104,24 @@ def _merge_into(fixed: FloatArray, extra: FloatArray, gap: float) -> FloatArray:
     """
     extra = np.asarray(extra, float)
     if len(fixed) == 0 or len(extra) == 0:
-        return np.unique(np.r_[fixed, extra])
+        return _sorted_unique(np.r_[fixed, extra])
     i = np.searchsorted(fixed, extra)
     lo = np.abs(extra - fixed[np.clip(i - 1, 0, len(fixed) - 1)])
     hi = np.abs(fixed[np.clip(i, 0, len(fixed) - 1)] - extra)
-    return np.unique(np.r_[fixed, extra[np.minimum(lo, hi) >= gap]])
+    return _sorted_unique(np.r_[fixed, extra[np.minimum(lo, hi) >= gap]])
+
+
+def _sorted_unique(a: FloatArray) -> FloatArray:
+    """``np.unique(a)`` of a fresh (k,) float array, by its own sort-and-compare, without the import of
+    numpy.ma that ``np.unique`` makes (5 ms of every command).  NaN, or zeros of both signs (of which
+    ``np.unique`` keeps one by its own rules), go to ``np.unique`` itself."""
+    if len(a) == 0 or np.isnan(a).any():
+        return np.unique(a)
+    sign = np.signbit(a[a == 0.0])
+    if sign.any() and not sign.all():
+        return np.unique(a)
+    a.sort()
+    return a[np.r_[True, a[1:] != a[:-1]]]
 
 
 def _strictly_increasing(t: FloatArray, fixed: Any) -> FloatArray:
@@ -240,10 +254,43 @@ def _build_rest(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec", sp
                 resampled: bool, caps: Any, accel: Any, stop_at: Any, turn_plan: FloatArray, w_max: Any, al_max: Any,
                 frames_on: Any, fr0: Any) -> Trajectory:
     """:func:`build_trajectory` from the time law on."""
-    from .spin import ANG_MARGIN, CORNER_TURN_MIN_RAD, rotation_time_s
-
     timing = time_toolpath(toolpath, motion, speed_caps_mm_s=caps, accel_mm_s2=accel,
                            stop_at=stop_at if stop_at.any() else None)
+    # the helper thread takes the page faults of the samples' arrays while they are made: a resampled path's
+    # surface evaluated again at every sample, on this thread, for most of the plan's time; a path sampled at
+    # its own points, its frames and times by the compiled passes
+    populate = populate_ahead(_samples_about(motion, timing.duration_s, toolpath.length_mm) * HEAP_BYTES_PER_SAMPLE
+                              if resampled else toolpath.n * HEAP_BYTES_PER_POINT)
+    try:
+        return _build_timed(toolpath, tool, motion, spin, taught, limited, resampled, caps, accel, stop_at,
+                            turn_plan, w_max, al_max, frames_on, fr0, timing)
+    finally:
+        if populate is not None:
+            populate.stop()
+
+
+#: the heap a resampled trajectory's arrays take per sample, made present ahead of them in a one-shot
+#: command (:func:`finplan.trajectory.heap.populate_ahead`): the order-8 die's trajectory faults in
+#: 84,000-90,000 pages of 4 KiB for its 834,596 samples (412-440 B a sample)
+HEAP_BYTES_PER_SAMPLE = 400
+#: the same for a path sampled at its own points: the die STL's order 9 trajectory faults in 14,600-20,000
+#: pages for its 262,144 points (228-312 B a point)
+HEAP_BYTES_PER_POINT = 220
+
+
+def _samples_about(motion: "MotionSpec", duration_s: float, length_mm: float) -> float:
+    """About how many samples :func:`_sample` makes on a resampled path (corners left out)."""
+    if motion.sample_hz is not None:
+        return duration_s * float(motion.sample_hz)
+    return length_mm / float(motion.sample_mm)
+
+
+def _build_timed(toolpath: "Toolpath", tool: "ToolSpec", motion: "MotionSpec", spin: str, taught: bool,
+                 limited: bool, resampled: bool, caps: Any, accel: Any, stop_at: Any, turn_plan: FloatArray,
+                 w_max: Any, al_max: Any, frames_on: Any, fr0: Any, timing: Any) -> Trajectory:
+    """:func:`build_trajectory` from the samples on (``timing``: the time law)."""
+    from .spin import ANG_MARGIN, CORNER_TURN_MIN_RAD, rotation_time_s
+
     # a resampled path sees its corners' frames from other chords: plan the turns with a reserve
     turn_used = turn_plan * (1.0 + ANG_MARGIN) if resampled else turn_plan.copy()
     for _ in range(MAX_TURN_ROUNDS):

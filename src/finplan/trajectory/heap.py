@@ -85,3 +85,103 @@ def _small_pages() -> None:
     switch = None if "NUMPY_MADVISE_HUGEPAGE" in os.environ else hugepage_switch()
     if switch is not None:
         switch(False)
+
+
+#: madvise(2)'s MADV_POPULATE_WRITE (Linux 5.14 and later)
+_MADV_POPULATE_WRITE = 23
+#: the least worth a helper thread [bytes], and the most made present at once (below the trim threshold)
+POPULATE_MIN_BYTES = 16 << 20
+POPULATE_MAX_BYTES = HEAP_THRESHOLD_BYTES // 2
+#: bytes made present per call of the helper thread (it checks for a stop between calls)
+POPULATE_SLICE_BYTES = 1 << 20
+
+
+class HeapPopulate:
+    """The pages of the heap's free top made present by a helper thread, ahead of the arrays that will
+    use them (see :func:`populate_ahead`).  ``stop()`` ends the thread (joins it); ``done`` says whether
+    it went through the whole range."""
+
+    def __init__(self, madvise: Any, start: int, end: int) -> None:
+        import threading
+
+        self.done = False
+        self.bytes = end - start
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(madvise, start, end), name="finplan-heap",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self, madvise: Any, start: int, end: int) -> None:
+        a = start
+        while a < end:
+            if self._stop.is_set():
+                return
+            b = min(end, a + POPULATE_SLICE_BYTES)
+            if madvise(a, b - a, _MADV_POPULATE_WRITE) != 0:
+                return  # not supported (an older kernel), or no memory: the arrays fault their pages in
+            a = b
+        self.done = True
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def populate_ahead(nbytes: float) -> HeapPopulate | None:
+    """Make about ``nbytes`` of fresh heap present on a helper thread, for the arrays about to be made.
+
+    The first plan of a one-shot command pays a page fault (2-3 us here: trap, zeroed page, mapping)
+    for every 4 KiB page its arrays first touch: 84,000 faults, 0.18 s, in the order-8 die's
+    trajectory.  The plan runs on one CPU for most of that time.  With :func:`keep_freed_memory` in
+    force (the heap keeps what is freed), this grows the heap's free top by ``nbytes`` (a ``malloc``
+    and its ``free``: no page is touched) and asks the kernel, on a helper thread and in slices from
+    the low end up (the order in which new arrays are carved from it), to make those pages present
+    (``madvise(MADV_POPULATE_WRITE)``, which never changes a page that is already there).  The plan's
+    arrays then find their pages mapped.  Nothing any array holds changes: only who takes the fault.
+
+    Returns the running :class:`HeapPopulate` (stop it when the arrays are made), or None: without
+    :func:`keep_freed_memory`, off Linux/glibc, on one CPU (:func:`finplan.threads.helper_allowed`), or for
+    less than :data:`POPULATE_MIN_BYTES`, or with ``FINPLAN_HEAP_POPULATE=0`` in the environment.  At
+    most :data:`POPULATE_MAX_BYTES`.
+    """
+    if not _done or not (nbytes >= POPULATE_MIN_BYTES) or os.environ.get("FINPLAN_HEAP_POPULATE") == "0":
+        return None
+    from ..threads import helper_allowed
+
+    if not helper_allowed():
+        return None
+    fns = _libc_heap()
+    if fns is None:
+        return None
+    malloc, free, madvise = fns
+    n = int(min(nbytes, POPULATE_MAX_BYTES))
+    p = malloc(n)
+    if not p:
+        return None
+    free(p)  # back into the heap's top (the trim threshold keeps it mapped), its pages still untouched
+    page = os.sysconf("SC_PAGE_SIZE")
+    start = -(-p // page) * page
+    end = (p + n) // page * page
+    return HeapPopulate(madvise, start, end) if end > start else None
+
+
+_heap_fns: Any = None
+
+
+def _libc_heap() -> Any:
+    """(malloc, free, madvise) of libc through ctypes (the GIL released in each call), or None."""
+    global _heap_fns
+    if _heap_fns is None:
+        _heap_fns = False
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            malloc, free, madvise = libc.malloc, libc.free, libc.madvise
+            malloc.argtypes, malloc.restype = (ctypes.c_size_t,), ctypes.c_void_p
+            free.argtypes, free.restype = (ctypes.c_void_p,), None
+            madvise.argtypes, madvise.restype = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int), ctypes.c_int
+            _heap_fns = (malloc, free, madvise)
+        except (OSError, AttributeError):  # pragma: no cover - no such libc
+            _heap_fns = False
+    return _heap_fns or None
