@@ -274,24 +274,3 @@ def test_toolpath_heap_estimate():
     assert _toolpath_heap_bytes(load_recipe(ROOT / "recipes" / "die-zigzag.yaml")) == 0.0
     # an order the guard refuses gets no helper thread before the refusal
     assert _toolpath_heap_bytes(load_recipe(ROOT / "recipes" / "die-stl-hilbert.yaml", ["path.order=11"])) == 0.0
-
-
-CAMPAIGN_EARLY = r'''
-import sys
-from multiprocessing import forkserver
-from finplan.campaign.executors import forkserver_preload, start_local_pool_early
-assert start_local_pool_early("spawn") is False
-assert start_local_pool_early() is True
-pid = forkserver._forkserver._forkserver_pid
-assert pid, "no fork server"
-assert start_local_pool_early() is True and forkserver._forkserver._forkserver_pid == pid  # started once
-print(forkserver._forkserver._preload_modules == forkserver_preload())
-'''
-
-
-def test_the_local_pool_fork_server_starts_early_and_once():
-    if not sys.platform.startswith("linux"):
-        pytest.skip("the fork server is the Linux start method")
-    out = subprocess.run([sys.executable, "-c", CAMPAIGN_EARLY], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "True"

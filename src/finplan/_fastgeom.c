@@ -37,6 +37,8 @@
  *                       the first hits of rays along an axis where they are certain to be embree's, by a grid
  *                       of the triangles' projections (the others are left to embree); reference: embree's
  *                       scene, MeshSurface._first_hits.
+ *   nearest_2d          the nearest of a plane chart's seed points to each chart point where it is certain to be
+ *                       cKDTree's answer (ties left to it); reference: scipy's cKDTree.query.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -1813,6 +1815,149 @@ done:
     return result;
 }
 
+/* nearest_2d(pts, q, out, gap) -> how many queries are left undecided
+ * For each query q[r] (n, 2 float64), the index of the nearest of the m points pts (m, 2 float64) by
+ * (dx * dx + dy * dy), into out (n int64) where it is certain to be scipy's cKDTree.query answer: the
+ * nearest is unique, every other point's squared distance more than (1 + gap) times its own (a tie, or a
+ * near-tie within rounding, is cKDTree's to break: out[r] = -1, counted).  A bucket grid of the points
+ * (about two a cell) is searched ring by ring until the ring's lower bound passes the band.  Non-finite
+ * queries or points, or points spanning no area, leave every query to cKDTree.  Reference: scipy's
+ * cKDTree(pts).query(q)[1], as region.PlaneChart._project_parametric seeds its Newton inversion. */
+static PyObject *nearest_2d(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer pb, qb, ob;
+    double gap;
+    if (!PyArg_ParseTuple(args, "y*y*w*d", &pb, &qb, &ob, &gap))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t m = pb.len / 16, n = qb.len / 16;
+    Py_ssize_t undecided = 0;
+    int64_t *cell_start = NULL, *cell_pt = NULL;
+    if (check_buf("nearest_2d", "out", &ob, n, 8))
+        goto done;
+    {
+        const double *p = (const double *)pb.buf, *q = (const double *)qb.buf;
+        int64_t *out = (int64_t *)ob.buf;
+        double lx = INFINITY, ly = INFINITY, hx = -INFINITY, hy = -INFINITY;
+        int finite = m > 0;
+        for (Py_ssize_t i = 0; i < m && finite; i++) {
+            const double x = p[2 * i], y = p[2 * i + 1];
+            if (!isfinite(x) || !isfinite(y))
+                finite = 0;
+            lx = x < lx ? x : lx;
+            hx = x > hx ? x : hx;
+            ly = y < ly ? y : ly;
+            hy = y > hy ? y : hy;
+        }
+        const double wx = hx - lx, wy = hy - ly;
+        if (!finite || !(wx > 0.0) || !(wy > 0.0)) {
+            for (Py_ssize_t r = 0; r < n; r++)
+                out[r] = -1;
+            result = PyLong_FromSsize_t(n);
+            goto done;
+        }
+        double h = sqrt(wx * wy / (0.5 * (double)m));
+        Py_ssize_t nx = (Py_ssize_t)ceil(wx / h), ny = (Py_ssize_t)ceil(wy / h);
+        if (nx > 4096) nx = 4096;
+        if (ny > 4096) ny = 4096;
+        if (nx < 1) nx = 1;
+        if (ny < 1) ny = 1;
+        const double hxc = wx / (double)nx, hyc = wy / (double)ny, hmin = hxc < hyc ? hxc : hyc;
+        cell_start = (int64_t *)calloc((size_t)(nx * ny + 1), sizeof(int64_t));
+        cell_pt = (int64_t *)malloc((size_t)m * sizeof(int64_t));
+        if (cell_start == NULL || cell_pt == NULL) {
+            PyErr_NoMemory();
+            goto done;
+        }
+        Py_BEGIN_ALLOW_THREADS
+        /* counting sort of the points by cell */
+        for (Py_ssize_t i = 0; i < m; i++) {
+            Py_ssize_t cx = (Py_ssize_t)((p[2 * i] - lx) / hxc), cy = (Py_ssize_t)((p[2 * i + 1] - ly) / hyc);
+            cx = cx < 0 ? 0 : (cx >= nx ? nx - 1 : cx);
+            cy = cy < 0 ? 0 : (cy >= ny ? ny - 1 : cy);
+            cell_start[cy * nx + cx + 1]++;
+        }
+        for (Py_ssize_t c = 0; c < nx * ny; c++)
+            cell_start[c + 1] += cell_start[c];
+        {
+            int64_t *fill = (int64_t *)malloc((size_t)(nx * ny) * sizeof(int64_t));
+            if (fill != NULL) {
+                memcpy(fill, cell_start, (size_t)(nx * ny) * sizeof(int64_t));
+                for (Py_ssize_t i = 0; i < m; i++) {
+                    Py_ssize_t cx = (Py_ssize_t)((p[2 * i] - lx) / hxc), cy = (Py_ssize_t)((p[2 * i + 1] - ly) / hyc);
+                    cx = cx < 0 ? 0 : (cx >= nx ? nx - 1 : cx);
+                    cy = cy < 0 ? 0 : (cy >= ny ? ny - 1 : cy);
+                    cell_pt[fill[cy * nx + cx]++] = (int64_t)i;
+                }
+                free(fill);
+            } else {
+                nx = 0; /* no memory: every query undecided */
+            }
+        }
+        const Py_ssize_t rmax = nx > ny ? nx : ny;
+        for (Py_ssize_t r = 0; r < n; r++) {
+            const double x = q[2 * r], y = q[2 * r + 1];
+            if (nx == 0 || !isfinite(x) || !isfinite(y)) {
+                out[r] = -1;
+                undecided++;
+                continue;
+            }
+            double fx = (x - lx) / hxc, fy = (y - ly) / hyc;
+            fx = fx < 0.0 ? 0.0 : (fx > (double)(nx - 1) ? (double)(nx - 1) : fx);
+            fy = fy < 0.0 ? 0.0 : (fy > (double)(ny - 1) ? (double)(ny - 1) : fy);
+            const Py_ssize_t cx = (Py_ssize_t)fx, cy = (Py_ssize_t)fy;
+            double best = INFINITY, second = INFINITY;
+            int64_t ibest = -1;
+            for (Py_ssize_t ring = 0; ring <= rmax; ring++) {
+                const Py_ssize_t y0 = cy - ring, y1 = cy + ring, x0 = cx - ring, x1 = cx + ring;
+                for (Py_ssize_t gy = y0 < 0 ? 0 : y0; gy <= (y1 >= ny ? ny - 1 : y1); gy++) {
+                    const int edge_row = (gy == y0 || gy == y1);
+                    const Py_ssize_t ga = x0 < 0 ? 0 : x0, gb = x1 >= nx ? nx - 1 : x1;
+                    for (Py_ssize_t gx = ga; gx <= gb; gx++) {
+                        if (!edge_row && gx != x0 && gx != x1) { /* inside the ring: seen before */
+                            if (x1 > gb)
+                                break;
+                            gx = x1 - 1;
+                            continue;
+                        }
+                        const Py_ssize_t c = gy * nx + gx;
+                        for (int64_t k = cell_start[c]; k < cell_start[c + 1]; k++) {
+                            const int64_t i = cell_pt[k];
+                            const double dx = x - p[2 * i], dy = y - p[2 * i + 1];
+                            const double d = dx * dx + dy * dy;
+                            if (d < best) {
+                                second = best;
+                                best = d;
+                                ibest = i;
+                            } else if (d < second) {
+                                second = d;
+                            }
+                        }
+                    }
+                }
+                /* every point not yet seen is at least ring * hmin away (less a hair for the cell rounding) */
+                const double lb = (double)ring * hmin * (1.0 - 1e-9);
+                if (ibest >= 0 && lb * lb > best * (1.0 + gap))
+                    break;
+            }
+            if (ibest >= 0 && second > best * (1.0 + gap) && second > best) {
+                out[r] = ibest;
+            } else {
+                out[r] = -1;
+                undecided++;
+            }
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromSsize_t(undecided);
+    }
+done:
+    free(cell_start);
+    free(cell_pt);
+    PyBuffer_Release(&pb);
+    PyBuffer_Release(&qb);
+    PyBuffer_Release(&ob);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
@@ -1840,6 +1985,7 @@ static PyMethodDef methods[] = {
     {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},
     {"axis_cast", axis_cast, METH_VARARGS,
      "axis_cast(tab, cell_start, cell_tri, bad, grid, o, origin, scale, axes, start, stop, out) -> uncertain rays"},
+    {"nearest_2d", nearest_2d, METH_VARARGS, "nearest_2d(pts, q, out, gap) -> queries left to cKDTree (out -1)"},
     {"axis_grid", axis_grid, METH_VARARGS,
      "axis_grid(vs, faces, p) -> (tab, cell_start, cell_tri, bad, g0a, g0b, na, nb)"},
     {NULL, NULL, 0, NULL}};

@@ -127,6 +127,9 @@ def _worker_main(conn: Any, campaign_pid: int | None = None) -> None:
         else:
             if task is None:
                 return
+            if isinstance(task, _Warm):  # started ahead of its first run: get ready for it now, say nothing
+                prepare_worker(task.backend)
+                continue
             prepare_worker(task.backend)  # never raises: a backend that fails here fails in the run
             try:
                 conn.send(("started", task.key))
@@ -142,6 +145,13 @@ def _worker_main(conn: Any, campaign_pid: int | None = None) -> None:
             return
 
 
+class _Warm:
+    """The message that tells a worker started ahead of its runs to import and warm up for ``backend``."""
+
+    def __init__(self, backend: Any) -> None:
+        self.backend = backend
+
+
 class _Worker:
     def __init__(self, ctx: Any) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
@@ -152,6 +162,19 @@ class _Worker:
         self.task: "RunTask | None" = None
         self.sent = 0.0  # when the task was sent (perf_counter)
         self.started: float | None = None  # when the worker said it began the run (None: not yet)
+
+    def warm(self, backend: Any) -> bool:
+        """Have the worker import what runs on ``backend`` need and warm up now, before it is given a run
+        (:func:`finplan.campaign.runner.prepare_worker`); False if the backend cannot be sent (the run
+        warms it up as usual)."""
+        import pickle
+
+        try:
+            data = pickle.dumps(_Warm(backend))
+        except Exception:  # noqa: BLE001 - a backend that does not pickle fails in its run, as before
+            return False
+        self.conn.send_bytes(data)
+        return True
 
     def give(self, task: "RunTask") -> None:
         import pickle
@@ -230,6 +253,7 @@ class LocalExecutor:
             # workers fork from a server that has imported the campaign code and what runs need once
             self.ctx.set_forkserver_preload(forkserver_preload())
         self.workers: list[_Worker] = []
+        self._starting: Any = None  # the thread prestart() starts the workers on
 
     def __enter__(self) -> "LocalExecutor":
         return self
@@ -237,7 +261,41 @@ class LocalExecutor:
     def __exit__(self, *exc: Any) -> None:
         self.close(kill=exc[0] is not None)
 
+    def prestart(self, backend: Any, count: int) -> None:
+        """Start up to ``count`` workers now (at most ``jobs``) and have each get ready for runs on
+        ``backend`` while the campaign still checks and plans its runs: their start-up and warm-up (about
+        0.4-0.9 s: the fork server's imports, the backend's own) then overlap the checks instead of
+        following them.  Returns at once: the workers are started on a helper thread (a fork server's
+        first worker waits for the server's imports), which :meth:`run` and :meth:`close` wait for.  Nothing
+        is sent to them until :meth:`run`; :meth:`close` stops them."""
+        import threading
+
+        self._settle()
+        want = min(count, self.jobs)
+        if self.start_method == "forkserver" and not self.workers:  # taken if the server is not running yet
+            self.ctx.set_forkserver_preload(forkserver_preload(backend))
+
+        def start() -> None:
+            try:
+                while len(self.workers) < want:
+                    w = _Worker(self.ctx)
+                    self.workers.append(w)
+                    w.warm(backend)
+            except Exception:  # noqa: BLE001 - run() starts what is missing and reports what fails
+                pass
+
+        self._starting = threading.Thread(target=start, name="finplan-pool-prestart", daemon=True)
+        self._starting.start()
+
+    def _settle(self) -> None:
+        """Wait for the workers :meth:`prestart` is starting."""
+        starting = getattr(self, "_starting", None)
+        if starting is not None:
+            starting.join()
+            self._starting = None
+
     def close(self, kill: bool = False) -> None:
+        self._settle()
         for w in self.workers:
             w.stop(kill=kill or w.task is not None)
         self.workers = []
@@ -246,6 +304,7 @@ class LocalExecutor:
             on_start: Callable[[str], None] | None = None) -> Iterator["TaskOutcome"]:
         from multiprocessing.connection import wait
 
+        self._settle()
         queue = deque(tasks)
         n = min(self.jobs, len(queue))
         while len(self.workers) < n:
@@ -423,31 +482,24 @@ def _wait_quiet(futures: list[Any], timeout_s: float | None) -> tuple[set[Any], 
         return set(), set(futures)
 
 
-def forkserver_preload() -> list[str]:
-    """The modules the local pool's fork server imports once, before it forks the first worker."""
+def forkserver_preload(backend: Any = None) -> list[str]:
+    """The modules the local pool's fork server imports once, before it forks the first worker: the campaign
+    code, :data:`~finplan.campaign.runner.WARM_MODULES`, and for ``backend`` (a name or a class) its own
+    module and the modules it names in ``warm_modules`` (finplan's own only: a module of the user's is
+    imported by each worker, as before)."""
     from .runner import WARM_MODULES
 
-    return ["finplan.campaign.runner", *WARM_MODULES]
+    mods = ["finplan.campaign.runner", *WARM_MODULES]
+    if backend is not None:
+        try:
+            from .single import resolve_backend
 
-
-def start_local_pool_early(start_method: str | None = None) -> bool:
-    """Start the local pool's fork server now, so that its imports (:func:`forkserver_preload`, about
-    0.5 s) run in that process while this one checks and plans the campaign's runs; the pool made later
-    forks its workers from it.  Returns whether a server was started (only for the ``forkserver``
-    start method; ``spawn`` has no server).  Harmless if no pool follows: the server ends with this
-    process."""
-    method = start_method or default_start_method()
-    if method != "forkserver":
-        return False
-    import multiprocessing as mp
-    from multiprocessing import forkserver
-
-    try:
-        mp.get_context(method).set_forkserver_preload(forkserver_preload())
-        forkserver.ensure_running()
-    except (OSError, ValueError):  # the pool will start it itself, or report why it cannot
-        return False
-    return True
+            be = resolve_backend(backend)
+            cls = be if isinstance(be, type) else type(be)
+            mods += [cls.__module__, *getattr(be, "warm_modules", ())]
+        except Exception:  # noqa: BLE001 - the campaign reports a backend it cannot resolve
+            pass
+    return [m for m in dict.fromkeys(mods) if m == "numpy" or m.startswith(("finplan.", "scipy.", "yaml"))]
 
 
 def make_executor(name: str, jobs: int = 1, scheduler: str | None = None, start_method: str | None = None) -> Any:

@@ -352,8 +352,10 @@ def _plain(summary: Mapping[str, Any]) -> dict[str, Any]:
 
 
 #: modules every run imports (planning, surfaces, trajectories, file writers): a worker imports them before its
-#: run's clock starts, and the local pool's forkserver preloads them once
-WARM_MODULES = ("numpy", "scipy.interpolate", "pandas", "yaml", "finplan.recipe", "finplan.planning",
+#: run's clock starts, and the local pool's forkserver preloads them once (with the backend's ``warm_modules``:
+#: executors.forkserver_preload); pandas and scipy.interpolate are left to the runs that use them (1.2 s of
+#: the server's start-up, which the first worker waits for, against 0.35 s)
+WARM_MODULES = ("numpy", "yaml", "finplan.recipe", "finplan.planning",
                 "finplan.geometry", "finplan.geometry.nurbs", "finplan.toolpaths", "finplan.trajectory",
                 "finplan.limits", "finplan.fileio", "finplan.backends", "finplan.campaign.single",
                 "finplan.campaign.plans", "finplan.csvfmt")
@@ -649,13 +651,50 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
     design = _plan_runs(recipe, max_runs)
     be = resolve_backend(backend)  # fails here (exit 2) for an unknown or broken backend
     name = _backend_name(backend if isinstance(backend, str) else be)
-    if executor == "local":  # its fork server imports what runs need while the runs are checked and planned
-        from .executors import start_local_pool_early
+    ex = make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method) \
+        if executor == "local" else None
+    try:
+        if ex is not None and _warms_ahead(be, port):  # its workers start and warm up while the runs are
+            ex.prestart(backend, len(design.runs))  # checked and planned (no run is sent before every check passed)
+        check_response(recipe, design, be, name)
+        # every run's recipe and every distinct plan, before the store is opened and anything runs
+        check_runs(recipe, design, be, plans=True, planner=planner)
+        return _run_checked(recipe, folder, backend, be, name, design, ex, t0, jobs=jobs, executor=executor,
+                            scheduler=scheduler, restart=restart, timeout_s=timeout_s, execute=execute, port=port,
+                            plot=plot, keep_run_files=keep_run_files, planner=planner, start_method=start_method,
+                            progress=progress, extra=extra)
+    except BaseException:
+        if ex is not None:
+            ex.close(kill=True)
+        raise
 
-        start_local_pool_early(start_method)
-    check_response(recipe, design, be, name)
-    # every run's recipe and every distinct plan, before the store is opened and anything runs
-    check_runs(recipe, design, be, plans=True, planner=planner)
+
+def _warms_ahead(be: Any, port: str | None) -> bool:
+    """Whether the local pool's workers may start and warm up for backend ``be`` before the runs are checked:
+    for a backend that moves no hardware (one that does runs one run at a time, watched; its warm-up waits
+    until every check, ``--execute`` among them, has passed)."""
+    if getattr(be, "capabilities", None) is None:
+        return False
+    from ..backends import effective_capabilities
+    from ..backends.base import RunOptions
+
+    try:
+        return not effective_capabilities(be, RunOptions(port=port)).moves_hardware
+    except Exception:  # noqa: BLE001 - the check after the runs' checks says what is wrong
+        return False
+
+
+def _run_checked(recipe: "Recipe", folder: Path, backend: BackendRef, be: Any, name: str, design: CampaignDesign,
+                 ex: Any, t0: float, *, jobs: int, executor: str, scheduler: str | None, restart: bool,
+                 timeout_s: float | None, execute: bool, port: str | None, plot: bool, keep_run_files: bool,
+                 planner: Planner | None, start_method: str | None,
+                 progress: Callable[[ProgressEvent], None] | None, extra: Mapping[str, Any] | None) -> CampaignResult:
+    """:func:`_run_campaign` once every run has been checked: the store opened, the runs run (on ``ex``, the
+    local pool made ahead, or an executor made here), the results written."""
+    from .executors import make_executor
+    from .folders import clean_stages
+    from .store import CampaignStore
+
     if planner is None and executor != "inline":  # the workers plan again in their own processes
         from .plans import clear_plans
 
@@ -690,8 +729,10 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
         executed = 0
         try:
             try:
-                if tasks:
-                    with make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method) as ex:
+                if ex is None and tasks:
+                    ex = make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method)
+                if ex is not None:
+                    with ex:  # closed (its workers stopped) on the way out, however the runs end
                         for outcome in ex.run(tasks, timeout_s=timeout_s, on_start=store.mark_running):
                             store.finish(outcome.key, outcome.status, outcome.summary, outcome.error,
                                          outcome.wall_s)

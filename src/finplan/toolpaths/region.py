@@ -34,6 +34,11 @@ from .._types import BoolArray, FloatArray
 from ..errors import PathError, ProjectionError
 from ..tolerances import TINY, TOL
 
+try:  # the compiled nearest seed point (optional; scipy's cKDTree is the reference and the fallback)
+    from .. import _fastgeom as _fg
+except ImportError:  # pragma: no cover - built without a C compiler
+    _fg = None
+
 if TYPE_CHECKING:  # pragma: no cover
     from ..geometry.base import Surface, SurfaceSample
     from ..recipe import PathSpec
@@ -370,19 +375,12 @@ class PlaneChart(Chart):
     # -- parametric surfaces: Newton inversion of the projected Q(u, v) ------------------
 
     def _project_parametric(self, c: FloatArray, strict: bool) -> "SurfaceSample":
-        from scipy.spatial import cKDTree
-
         from ..geometry.base import SurfaceSample
 
         surf = self.surface
         if self._tree is None:
-            n = 129
-            g = surf.grid(n, n).points_mm.reshape(-1, 3)
-            gu, gv = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
-            self._tree = cKDTree(np.column_stack([g @ self.e1, g @ self.e2]))
-            self._guv = np.column_stack([gu.ravel(), gv.ravel()])
-        _, idx = self._tree.query(c)
-        uv = self._guv[idx].copy()
+            self._tree = _seed_grid(surf, self.e1, self.e2)
+        uv = self._tree.guv[self._tree.nearest(c)]
         e = np.stack([self.e1, self.e2])
         for _ in range(30):
             p, su, sv = surf.derivatives(uv[:, 0], uv[:, 1])
@@ -418,6 +416,67 @@ class PlaneChart(Chart):
         pts = np.where(hit[:, None], s.points_mm, np.nan)
         nrm = np.where(hit[:, None], s.normals, np.nan)
         return SurfaceSample(pts, nrm, hit)
+
+
+#: parameters per side of the grid that seeds the Newton inversion of a plane chart on a parametric surface
+SEED_GRID_N = 129
+#: the compiled nearest seed (_fastgeom.nearest_2d) leaves a chart point to cKDTree when another seed point's
+#: squared distance is within this share of the nearest's (a tie, or near enough for rounding to decide)
+SEED_TIE_GAP = 1e-9
+
+
+class _SeedGrid:
+    """A surface's :data:`SEED_GRID_N` ^2 parameter grid seen in a plane: its points (m, 2) there and (u, v)."""
+
+    def __init__(self, pts: FloatArray, guv: FloatArray) -> None:
+        self.pts, self.guv = pts, guv
+        self._tree: Any = None
+
+    def nearest(self, c: FloatArray) -> np.ndarray:
+        """The index of the nearest grid point to each chart point of ``c`` (n, 2): scipy's
+        ``cKDTree(pts).query(c)`` answer, from the compiled search where it is certain (a unique nearest)
+        and from cKDTree itself for the rest (ties; or every point, without the compiled module)."""
+        c = np.ascontiguousarray(c, dtype=np.float64)
+        idx = np.empty(len(c), dtype=np.int64)
+        undecided = len(c)
+        if _fg is not None and hasattr(_fg, "nearest_2d") and len(c):
+            undecided = _fg.nearest_2d(self.pts, c, idx, SEED_TIE_GAP)
+        if undecided:  # scipy.spatial's import (0.1-0.3 s) only where it is needed
+            rows = np.flatnonzero(idx < 0) if undecided < len(c) else slice(None)
+            idx[rows] = self.tree().query(c[rows])[1]
+        return idx
+
+    def tree(self) -> Any:
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.pts)
+        return self._tree
+
+
+def _seed_grid(surf: "Surface", e1: FloatArray, e2: FloatArray) -> _SeedGrid:
+    """The seed grid of ``surf`` in the plane (e1, e2), made once per surface and plane and kept on the surface
+    (a campaign's runs plan many paths over one surface, each with a chart of its own: 25-35 ms a chart on
+    the die)."""
+    key = (np.asarray(e1, float).tobytes(), np.asarray(e2, float).tobytes())
+    cache = getattr(surf, "_plane_seeds", None)
+    if cache is not None and key in cache:
+        return cache[key]
+    n = SEED_GRID_N
+    g = surf.grid(n, n).points_mm.reshape(-1, 3)
+    gu, gv = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    seed = _SeedGrid(np.column_stack([g @ e1, g @ e2]), np.column_stack([gu.ravel(), gv.ravel()]))
+    seed.pts.setflags(write=False)
+    seed.guv.setflags(write=False)  # shared: the callers take copies of its rows
+    if cache is None:
+        try:
+            cache = surf._plane_seeds = {}
+        except AttributeError:  # a surface that takes no attributes: made again per chart
+            return seed
+    if len(cache) >= 8:  # a few planes per surface at most in practice
+        cache.pop(next(iter(cache)))
+    cache[key] = seed
+    return seed
 
 
 def make_chart(surface: "Surface", path: "PathSpec") -> Chart:
