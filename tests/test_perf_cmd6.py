@@ -203,3 +203,52 @@ def test_prestart_starts_the_fork_server_with_the_backends_preload():
     out = subprocess.run([sys.executable, "-c", PRESTART], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["1", "True"]
+
+
+def _bspline_pairs(sp, xi):
+    import finplan.geometry.bspline as B
+
+    fast = sp.evaluate3(xi)
+    saved, B._fg = B._fg, None
+    try:
+        ref = sp.evaluate3(xi)
+    finally:
+        B._fg = saved
+    return fast, ref
+
+
+@pytest.mark.parametrize("name", ["die.json", "plate.yaml", "saddle.yaml", "violin-top.yaml", "sphere-cap.yaml",
+                                  "curved-plate-r1000.yaml"])
+def test_the_compiled_bspline_is_the_numpy_references_bits_on_the_shipped_surfaces(name):
+    from finplan.geometry import load_surface
+    from finplan.geometry.bspline import TensorBSpline
+
+    surf = load_surface(SURFACES / name)
+    sp = next(v for v in vars(surf).values() if isinstance(v, TensorBSpline))
+    rng = np.random.default_rng(7)
+    xi = rng.uniform(-0.1, 1.1, (4000, 2))  # some outside the knot domain: NaN rows
+    xi[:len(sp.tu), 0] = sp.tu  # at the knots themselves, repeated ones included
+    xi[:len(sp.tv), 1] = sp.tv
+    xi[-3:] = [[np.nan, 0.5], [0.0, 0.0], [1.0, 1.0]]
+    fast, ref = _bspline_pairs(sp, xi)
+    for a, b in zip(fast, ref):
+        assert a.shape == b.shape and a.tobytes() == b.tobytes()
+    assert np.isnan(fast[0][-3]).all() and np.isfinite(fast[0][-2]).all()
+
+
+@pytest.mark.parametrize("ku,kv,nc", [(0, 1, 1), (1, 1, 4), (5, 2, 3), (3, 4, 4), (7, 7, 2)])
+def test_the_compiled_bspline_is_the_numpy_references_bits_at_any_degree(ku, kv, nc):
+    from finplan.geometry.bspline import TensorBSpline
+
+    rng = np.random.default_rng(ku * 10 + kv)
+    nu, nv = ku + 6, kv + 5
+    inner_u = np.sort(np.r_[rng.uniform(0, 1, nu - ku - 3), 0.5, 0.5])  # a double interior knot
+    tu = np.r_[np.zeros(ku + 1), inner_u, np.ones(ku + 1)]
+    tv = np.r_[np.zeros(kv + 1), np.sort(rng.uniform(0, 1, nv - kv - 1)), np.ones(kv + 1)]
+    sp = TensorBSpline((tu, tv), rng.normal(size=(len(tu) - ku - 1, len(tv) - kv - 1, nc)), (ku, kv))
+    xi = rng.uniform(-0.05, 1.05, (5000, 2))
+    xi[:len(tu), 0] = tu
+    xi[:len(tv), 1] = tv
+    fast, ref = _bspline_pairs(sp, xi)
+    for a, b in zip(fast, ref):
+        assert a.tobytes() == b.tobytes()

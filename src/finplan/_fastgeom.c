@@ -37,6 +37,8 @@
  *                       the first hits of rays along an axis where they are certain to be embree's, by a grid
  *                       of the triangles' projections (the others are left to embree); reference: embree's
  *                       scene, MeshSurface._first_hits.
+ *   bspline3            a tensor B-spline's value and first partials; reference: bspline._evaluate3_numpy
+ *                       (scipy NdBSpline's arithmetic).
  *   nearest_2d          the nearest of a plane chart's seed points to each chart point where it is certain to be
  *                       cKDTree's answer (ties left to it); reference: scipy's cKDTree.query.
  */
@@ -1958,6 +1960,149 @@ done:
     return result;
 }
 
+/* the knot interval of x as scipy's _find_interval and bspline._interval: ell in [k, n - 1] (k outside/NaN) */
+static inline Py_ssize_t bs_interval(const double *t, Py_ssize_t nt, int k, double x, int *inside) {
+    const Py_ssize_t n = nt - k - 1;
+    *inside = (x >= t[k]) && (x <= t[n]);
+    if (!*inside)
+        return k;
+    /* numpy.searchsorted(t, x, side="right") - 1: the last index with t[i] <= x */
+    Py_ssize_t lo = 0, hi = nt;
+    while (lo < hi) {
+        const Py_ssize_t mid = lo + (hi - lo) / 2;
+        if (t[mid] <= x)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    Py_ssize_t ell = lo - 1;
+    if (ell < k)
+        ell = k;
+    if (ell > n - 1)
+        ell = n - 1;
+    return ell;
+}
+
+/* one standard de Boor iteration j (bspline._standard_step): h (j + 1) from hh (j) */
+static inline void bs_standard_step(const double *t, double x, Py_ssize_t ell, int j, const double *hh, double *h) {
+    for (int i = 0; i <= j; i++)
+        h[i] = 0.0;
+    for (int n = 1; n <= j; n++) {
+        const double xb = t[ell + n], xa = t[ell + n - j];
+        if (xb == xa) {
+            h[n] = 0.0;
+            continue;
+        }
+        const double w = hh[n - 1] / (xb - xa);
+        h[n - 1] = h[n - 1] + w * (xb - x);
+        h[n] = w * (x - xa);
+    }
+}
+
+#define BS_MAXK 30
+
+/* the k + 1 basis values and first derivatives at x (bspline._basis_pair) */
+static void bs_basis_pair(const double *t, double x, int k, Py_ssize_t ell, double *val, double *der) {
+    double h[BS_MAXK + 1], tmp[BS_MAXK + 1];
+    h[0] = 1.0;
+    for (int j = 1; j < k; j++) {
+        bs_standard_step(t, x, ell, j, h, tmp);
+        memcpy(h, tmp, (size_t)(j + 1) * sizeof(double));
+    }
+    if (k == 0) {
+        val[0] = h[0];
+        der[0] = 0.0;
+        return;
+    }
+    bs_standard_step(t, x, ell, k, h, val);
+    der[0] = 0.0;
+    for (int i = 1; i < k; i++)
+        der[i] = h[i];
+    der[k] = 0.0;
+    for (int n = 1; n <= k; n++) {
+        const double xb = t[ell + n], xa = t[ell + n - k];
+        if (xb == xa) {
+            der[1] = 0.0; /* sic: scipy's derivative recursion zeroes h[m], m = 1 */
+            continue;
+        }
+        const double w1 = (double)k * h[n - 1] / (xb - xa);
+        der[n - 1] = der[n - 1] - w1;
+        der[n] = w1;
+    }
+}
+
+/* bspline3(xi, tu, tv, ku, kv, nv, ct, out, out_u, out_v) -> None
+ * The value and both first partials of a tensor B-spline at the parameters xi (n, 2) into out, out_u,
+ * out_v (n, C): reference bspline._evaluate3_numpy (scipy NdBSpline's arithmetic), the same operations in
+ * the same order per point; NaN rows where a parameter is outside its knot domain or NaN. ct: the (C, nu nv)
+ * transposed coefficients. */
+static PyObject *bspline3(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer xb, tub, tvb, ctb, ob, oub, ovb;
+    int ku, kv;
+    Py_ssize_t nv;
+    if (!PyArg_ParseTuple(args, "y*y*y*iiny*w*w*w*", &xb, &tub, &tvb, &ku, &kv, &nv, &ctb, &ob, &oub, &ovb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = xb.len / 16, ntu = tub.len / 8, ntv = tvb.len / 8;
+    const Py_ssize_t nu = ntu - ku - 1, ncoef = nu * nv;
+    const Py_ssize_t nc = ncoef > 0 ? ctb.len / 8 / ncoef : 0;
+    if (ku < 0 || kv < 0 || ku > BS_MAXK || kv > BS_MAXK || nu < 1 || ntv - kv - 1 != nv || nc < 1 || nc > 16
+        || ctb.len != nc * ncoef * 8 || check_buf("bspline3", "out", &ob, n * nc, 8)
+        || check_buf("bspline3", "out_u", &oub, n * nc, 8) || check_buf("bspline3", "out_v", &ovb, n * nc, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "bspline3: knots, degrees and coefficients do not match");
+        goto done;
+    }
+    {
+        const double *xi = (const double *)xb.buf, *tu = (const double *)tub.buf, *tv = (const double *)tvb.buf;
+        const double *ct = (const double *)ctb.buf;
+        double *out = (double *)ob.buf, *out_u = (double *)oub.buf, *out_v = (double *)ovb.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = 0; r < n; r++) {
+            const double x = xi[2 * r], y = xi[2 * r + 1];
+            int in_u, in_v;
+            const Py_ssize_t iu = bs_interval(tu, ntu, ku, x, &in_u), iv = bs_interval(tv, ntv, kv, y, &in_v);
+            const double xs = in_u ? x : tu[ku], ys = in_v ? y : tv[kv];
+            double bu[BS_MAXK + 1], bu1[BS_MAXK + 1], bv[BS_MAXK + 1], bv1[BS_MAXK + 1];
+            bs_basis_pair(tu, xs, ku, iu, bu, bu1);
+            bs_basis_pair(tv, ys, kv, iv, bv, bv1);
+            double acc[3][16];
+            for (Py_ssize_t c = 0; c < nc; c++)
+                acc[0][c] = acc[1][c] = acc[2][c] = 0.0;
+            for (int a = 0; a <= ku; a++) {
+                const Py_ssize_t base = (iu - ku + a) * nv + iv - kv;
+                for (int b = 0; b <= kv; b++) {
+                    const double f0 = bu[a] * bv[b], f1 = bu1[a] * bv[b], f2 = bu[a] * bv1[b];
+                    for (Py_ssize_t c = 0; c < nc; c++) {
+                        const double g = ct[c * ncoef + base + b];
+                        acc[0][c] = acc[0][c] + g * f0;
+                        acc[1][c] = acc[1][c] + g * f1;
+                        acc[2][c] = acc[2][c] + g * f2;
+                    }
+                }
+            }
+            const int bad = !(in_u && in_v);
+            for (Py_ssize_t c = 0; c < nc; c++) {
+                out[r * nc + c] = bad ? NAN : acc[0][c];
+                out_u[r * nc + c] = bad ? NAN : acc[1][c];
+                out_v[r * nc + c] = bad ? NAN : acc[2][c];
+            }
+        }
+        Py_END_ALLOW_THREADS
+        result = Py_None;
+        Py_INCREF(result);
+    }
+done:
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&tub);
+    PyBuffer_Release(&tvb);
+    PyBuffer_Release(&ctb);
+    PyBuffer_Release(&ob);
+    PyBuffer_Release(&oub);
+    PyBuffer_Release(&ovb);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
@@ -1985,6 +2130,7 @@ static PyMethodDef methods[] = {
     {"embree_rays", embree_rays, METH_VARARGS, "embree_rays(o, origin, scale, start, stop, out) -> None"},
     {"axis_cast", axis_cast, METH_VARARGS,
      "axis_cast(tab, cell_start, cell_tri, bad, grid, o, origin, scale, axes, start, stop, out) -> uncertain rays"},
+    {"bspline3", bspline3, METH_VARARGS, "bspline3(xi, tu, tv, ku, kv, nv, ct, out, out_u, out_v) -> None"},
     {"nearest_2d", nearest_2d, METH_VARARGS, "nearest_2d(pts, q, out, gap) -> queries left to cKDTree (out -1)"},
     {"axis_grid", axis_grid, METH_VARARGS,
      "axis_grid(vs, faces, p) -> (tab, cell_start, cell_tri, bad, g0a, g0b, na, nb)"},

@@ -124,8 +124,16 @@ def _show(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+#: the resolved field types of each spec class (typing.get_type_hints evaluates the string annotations again
+#: at every call: 0.3 ms a class, 56 ms of a campaign's 18 run recipes)
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
 def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls)
+    return hints
 
 
 def _is_optional(tp: Any) -> tuple[bool, Any]:

@@ -11,6 +11,11 @@ most of ``finplan path generate``'s imports on a NURBS surface.
 ``NurbsSurface.derivatives`` asks for the value, then ``nu=(1, 0)``, then ``nu=(0, 1)`` at the same
 parameters: the first call computes all three, sharing the basis values, and the next two return them
 (only for the very same, unchanged ``xi`` array).
+
+Where ``finplan._fastgeom`` is built, its ``bspline3`` runs the same operations in the same order per point
+in C (no FMA contraction): the same bits, without numpy's per-call cost on the small batches a plan's
+Newton projections and length maps evaluate (a campaign plans many such paths); the numpy code stays the
+reference and the fallback (tests/test_perf_cmd6.py compares the two bit for bit).
 """
 
 from __future__ import annotations
@@ -18,6 +23,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+try:  # the optional compiled evaluation (setup.py builds it where a C compiler is found): the same bits
+    from .. import _fastgeom as _fg
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _fg = None
 
 __all__ = ["TensorBSpline"]
 
@@ -133,6 +143,9 @@ class TensorBSpline:
             raise ValueError(f"parameters must have shape (n, 2), got {xi.shape}")
         n, nc = len(xi), self.shape[2]
         out, out_u, out_v = np.empty((n, nc)), np.empty((n, nc)), np.empty((n, nc))
+        if _fg is not None and max(self.ku, self.kv) <= 30 and nc <= 16:  # the compiled loop: the same bits
+            _fg.bspline3(xi, self.tu, self.tv, self.ku, self.kv, self.shape[1], self._ct, out, out_u, out_v)
+            return out, out_u, out_v
         for a in range(0, n, BLOCK):
             b = min(a + BLOCK, n)
             _evaluate3_numpy(xi[a:b], self.tu, self.tv, self.ku, self.kv, self.shape[1], self._ct,
