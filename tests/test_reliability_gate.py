@@ -48,13 +48,15 @@ def no_simulation(monkeypatch):
 
 @pytest.fixture
 def no_campaign_runs(monkeypatch):
-    """The campaign's executor as a tripwire: nothing may run before every check passed."""
+    """The campaign's executors as a tripwire: nothing may run before every check passed (the local pool may
+    start and warm up its workers during the checks, LocalExecutor.prestart, but is given no run)."""
     import finplan.campaign.executors as executors
 
-    def make_executor(*_a, **_k):
+    def run(*_a, **_k):
         raise AssertionError("the campaign started its runs")
 
-    monkeypatch.setattr(executors, "make_executor", make_executor)
+    for cls in (executors.LocalExecutor, executors.InlineExecutor, executors.DaskExecutor):
+        monkeypatch.setattr(cls, "run", run)
 
 
 # --- D5: force_start_n, programs written by path generate ---------------------------------------------

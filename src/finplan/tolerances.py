@@ -63,6 +63,9 @@ class Tolerances:
         (arccos' slope there is 1/sin(limit), so this is far above its rounding error) [-].
     newton_param : a Newton projection onto the surface has converged when its (u, v) step is
         below this [-].
+    seed_tie_rel : the compiled nearest seed point of a plane chart's Newton projection leaves a point to
+        scipy's cKDTree when another seed's squared distance is within this share of the nearest's (a
+        tie, or one that rounding could decide; far above the rounding of a sum of two squares) [-].
     normal_rel : a surface normal's cross product below this times (1 + |P|)^2 is degenerate (a
         collapsed edge) [-].
     normal_nudge_param : a degenerate normal is taken this far in (u, v) towards the middle of the
@@ -121,6 +124,7 @@ class Tolerances:
     level_floor_rel: float = 1e-9
     turn_cos: float = 1e-6
     newton_param: float = 1e-13
+    seed_tie_rel: float = 1e-9
     normal_rel: float = 1e-14
     normal_nudge_param: float = 1e-7
     speed_change_rel: float = 1e-9

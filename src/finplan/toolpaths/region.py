@@ -420,9 +420,6 @@ class PlaneChart(Chart):
 
 #: parameters per side of the grid that seeds the Newton inversion of a plane chart on a parametric surface
 SEED_GRID_N = 129
-#: the compiled nearest seed (_fastgeom.nearest_2d) leaves a chart point to cKDTree when another seed point's
-#: squared distance is within this share of the nearest's (a tie, or near enough for rounding to decide)
-SEED_TIE_GAP = 1e-9
 
 
 class _SeedGrid:
@@ -440,7 +437,7 @@ class _SeedGrid:
         idx = np.empty(len(c), dtype=np.int64)
         undecided = len(c)
         if _fg is not None and hasattr(_fg, "nearest_2d") and len(c):
-            undecided = _fg.nearest_2d(self.pts, c, idx, SEED_TIE_GAP)
+            undecided = _fg.nearest_2d(self.pts, c, idx, TOL.seed_tie_rel)
         if undecided:  # scipy.spatial's import (0.1-0.3 s) only where it is needed
             rows = np.flatnonzero(idx < 0) if undecided < len(c) else slice(None)
             idx[rows] = self.tree().query(c[rows])[1]
