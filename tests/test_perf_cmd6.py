@@ -165,6 +165,23 @@ def test_a_refused_campaign_leaves_no_prestarted_worker_running(tmp_path):
     assert _children() == [] and not (tmp_path / "c").exists()
 
 
+def test_a_bad_level_is_refused_before_any_worker_starts(tmp_path, monkeypatch):
+    from finplan.campaign.executors import LocalExecutor
+    from finplan.errors import InputError
+
+    started = []
+    monkeypatch.setattr(LocalExecutor, "prestart", lambda self, *a: started.append(a))
+    exp = {"array": "L4", "response": "ra_um", "goal": "smaller",
+           "factors": {"feed": {"key": "motion.feed_mm_s", "levels": [12.5, -25]},
+                       "force": {"key": "process.force_n", "levels": [0.556, 1.111]}}}
+    bad = recipe_from_dict({"name": "camp", "surface": str(SURFACES / "die.json"), "experiment": exp})
+    with pytest.raises(InputError, match="feed_mm_s"):
+        run_campaign(bad, tmp_path / "c", FakeBackend, planner=fake_plan, jobs=2)
+    assert started == [] and _children() == []
+    run_campaign(_recipe(), tmp_path / "d", FakeBackend, planner=fake_plan, jobs=2)
+    assert len(started) == 1  # a good campaign starts its workers once its recipes passed
+
+
 def test_no_early_warm_up_for_hardware():
     from finplan.backends.sim import SimBackend
     from finplan.campaign.runner import _warms_ahead

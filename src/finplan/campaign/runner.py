@@ -179,7 +179,7 @@ def _check_plan(variant: "Recipe", planner: Planner | None, backend: Any) -> Non
 
 
 def check_runs(recipe: "Recipe", design: CampaignDesign, backend: Any = None, *, plans: bool = False,
-               planner: Planner | None = None) -> None:
+               planner: Planner | None = None, before_plans: Callable[[], None] | None = None) -> None:
     """Build every run's recipe and check it, before any run starts.
 
     Each run's recipe goes through the recipe validation of ``load_recipe``
@@ -193,6 +193,9 @@ def check_runs(recipe: "Recipe", design: CampaignDesign, backend: Any = None, *,
     plan checked against every ``machine:`` limit (feed, acceleration, jerk,
     workspace, joints, non-finite values) and the backend's optional
     ``check_plan(plan)``; each run checks its plan again before anything is sent.
+
+    ``before_plans`` is called once every run's recipe has passed, before the first plan is made (the
+    campaign starts its workers then).
 
     Raises the error of the first invalid run (the InputError family, exit 2),
     naming the run, its factor levels and the key, and counting the others.
@@ -230,6 +233,8 @@ def check_runs(recipe: "Recipe", design: CampaignDesign, backend: Any = None, *,
             _refuse(bad)
 
     each(cheap)  # every run's recipe first: a bad level is found before any path is planned
+    if before_plans is not None:
+        before_plans()
     if plans:
         each(lambda variant: _check_plan(variant, planner, backend))
 
@@ -653,12 +658,15 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
     name = _backend_name(backend if isinstance(backend, str) else be)
     ex = make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method) \
         if executor == "local" else None
+    def prestart() -> None:  # the workers start and warm up while the runs' paths are planned and checked
+        if ex is not None and _warms_ahead(be, port):  # (no run is sent to them before every check passed)
+            ex.prestart(backend, len(design.runs))
+
     try:
-        if ex is not None and _warms_ahead(be, port):  # its workers start and warm up while the runs are
-            ex.prestart(backend, len(design.runs))  # checked and planned (no run is sent before every check passed)
         check_response(recipe, design, be, name)
-        # every run's recipe and every distinct plan, before the store is opened and anything runs
-        check_runs(recipe, design, be, plans=True, planner=planner)
+        # every run's recipe and every distinct plan, before the store is opened and anything runs; a bad
+        # level or response is refused before any worker starts
+        check_runs(recipe, design, be, plans=True, planner=planner, before_plans=prestart)
         return _run_checked(recipe, folder, backend, be, name, design, ex, t0, jobs=jobs, executor=executor,
                             scheduler=scheduler, restart=restart, timeout_s=timeout_s, execute=execute, port=port,
                             plot=plot, keep_run_files=keep_run_files, planner=planner, start_method=start_method,
