@@ -4,7 +4,9 @@
 
 Prints
 * runs per second of ``taguchi run recipes/grinding-l18.yaml`` for ``--jobs 1`` and ``--jobs 2``
-  (and the speed-up of 2 against 1, measured in the same run);
+  (and the speed-up of 2 against 1, measured in the same run): in this process (``run_campaign``, both
+  forked from a fork server started before either), and from the command line (the user's wait: start-up,
+  checks, the pool's start and all);
 * the mean wall time of one run itself (plan + sim + run files), measured inside the worker;
 * the overhead per run of the store (SQLite WAL, two durable commits per run) and of the executors
   (inline, local process pool, Dask LocalCluster), measured with a null backend so that nothing
@@ -70,17 +72,28 @@ def main() -> None:
 
     print(f"L18 of recipes/grinding-l18.yaml on the sim backend (18 runs); load average {os.getloadavg()[0]:.2f} "
           f"on {os.cpu_count()} cores (goal: >= 3 runs/s with --jobs 2 on an idle machine, 2x from 1 to 2 jobs)")
-    # warm-up: numba's cached kernels loaded, surface parsed once in this process
+    # warm-up: numba's cached kernels loaded, surface parsed once in this process, and the local pool's fork
+    # server started (it outlives a campaign: without this the first local campaign alone would pay its start)
     campaign(recipe, tmp / "warm", "sim", jobs=1, executor="inline", keep_run_files=False)
+    campaign(recipe, tmp / "warm2", "sim", jobs=2, keep_run_files=False)
     rates = {}
     run_means = {}
-    for jobs in (1, 2):
-        wall, walls, res = campaign(recipe, tmp / f"sim{jobs}", "sim", jobs=jobs)
+    best: dict[int, tuple[float, list[float]]] = {}
+    for round_ in range(2):  # interleaved, best of two each
+        for jobs in (1, 2):
+            wall, walls, res = campaign(recipe, tmp / f"sim{jobs}", "sim", jobs=jobs)
+            if jobs not in best or wall < best[jobs][0]:
+                best[jobs] = (wall, walls)
+    for jobs, (wall, walls) in best.items():
         rates[jobs] = len(walls) / wall
         run_means[jobs] = statistics.mean(walls)
-        print(f"  --jobs {jobs}: {wall:6.2f} s, {rates[jobs]:5.2f} runs/s "
+        print(f"  in this process, --jobs {jobs}: {wall:6.2f} s, {rates[jobs]:5.2f} runs/s "
               f"(one run: mean {statistics.mean(walls):.3f} s, max {max(walls):.3f} s)")
-    print(f"  speed-up of --jobs 2 over --jobs 1: {rates[2] / rates[1]:.2f}x")
+    print(f"  speed-up of --jobs 2 over --jobs 1: {rates[2] / rates[1]:.2f}x (both forked from a running fork server)")
+    cli = cli_rates(tmp)
+    print(f"  from the command line (finplan taguchi run ... --restart, start-up, checks, pool and all; best of 2, "
+          f"interleaved): --jobs 1 {cli[1]:.2f} s = {18 / cli[1]:.2f} runs/s, --jobs 2 {cli[2]:.2f} s = "
+          f"{18 / cli[2]:.2f} runs/s: {cli[1] / cli[2]:.2f}x")
     one, two = machine_scaling()
     print(f"  the machine's own: a compiled loop in two processes at once runs at {one / two * 2:.2f}x the "
           f"throughput of one ({one:.2f} s alone, {two:.2f} s each side by side; 2.00x = two free cores)")
@@ -115,6 +128,26 @@ def main() -> None:
     print(f"\n  store (SQLite WAL, synchronous=FULL): {store * 1e3:.2f} ms/run = {store / run_s * 100:.1f} % of a run")
     print(f"  local pool --jobs 1 over inline: {(results['local pool --jobs 1'] - store) * 1e3:.2f} ms/run "
           f"(worker start-up and pickling included)")
+
+
+def cli_rates(tmp: Path, rounds: int = 2) -> dict[int, float]:
+    """Best wall time [s] of the README's L18 command from the command line for --jobs 1 and 2, interleaved."""
+    import os
+    import shutil
+    import subprocess
+
+    exe = shutil.which("finplan", path=str(Path(sys.executable).parent)) or shutil.which("finplan")
+    cmd0 = [exe] if exe else [sys.executable, "-m", "finplan"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}  # as a user's: bytecode cached
+    best = {1: math.inf, 2: math.inf}
+    for _ in range(rounds):
+        for jobs in (1, 2):
+            cmd = cmd0 + ["taguchi", "run", str(ROOT / "recipes" / "grinding-l18.yaml"), "--backend", "sim",
+                          "-o", str(tmp / f"cli{jobs}"), "--jobs", str(jobs), "--restart"]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, env=env)
+            best[jobs] = min(best[jobs], time.perf_counter() - t0)
+    return best
 
 
 _SPIN = """
