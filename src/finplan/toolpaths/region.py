@@ -339,7 +339,7 @@ class PlaneChart(Chart):
             raise PathError(f"path.margin_mm: {m:g} leaves no region (the region is "
                             f"{hi[0] - lo[0]:.4g} x {hi[1] - lo[1]:.4g} mm)")
         self.box = ((float(lo[0] + m), float(lo[1] + m)), (float(hi[0] - m), float(hi[1] - m)))
-        self._tree = None
+        self._seeds: "_SeedGrid | None" = None  # the Newton seeds on a parametric surface (made at first use)
 
     def to_3d(self, chart_mm: Any) -> FloatArray:
         """(n, 3) points a e1 + b e2 in the plane through the origin of chart points (n, 2) [mm]."""
@@ -378,9 +378,9 @@ class PlaneChart(Chart):
         from ..geometry.base import SurfaceSample
 
         surf = self.surface
-        if self._tree is None:
-            self._tree = _seed_grid(surf, self.e1, self.e2)
-        uv = self._tree.guv[self._tree.nearest(c)]
+        if self._seeds is None:
+            self._seeds = _seed_grid(surf, self.e1, self.e2)
+        uv = self._seeds.guv[self._seeds.nearest(c)]
         e = np.stack([self.e1, self.e2])
         for _ in range(30):
             p, su, sv = surf.derivatives(uv[:, 0], uv[:, 1])
