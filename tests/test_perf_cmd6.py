@@ -182,6 +182,14 @@ def test_a_bad_level_is_refused_before_any_worker_starts(tmp_path, monkeypatch):
     assert len(started) == 1  # a good campaign starts its workers once its recipes passed
 
 
+def test_no_workers_start_ahead_for_a_folder_the_store_cannot_be_written_in(tmp_path):
+    from finplan.campaign.runner import _writable
+
+    assert _writable(tmp_path) and _writable(tmp_path / "new" / "deeper")  # made in a writable parent
+    (tmp_path / "a-file").write_text("x")
+    assert not _writable(tmp_path / "a-file" / "c")  # under a file: the store cannot be made there
+
+
 def test_no_early_warm_up_for_hardware():
     from finplan.backends.sim import SimBackend
     from finplan.campaign.runner import _warms_ahead

@@ -659,7 +659,9 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
     ex = make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method) \
         if executor == "local" else None
     def prestart() -> None:  # the workers start and warm up while the runs' paths are planned and checked
-        if ex is not None and _warms_ahead(be, port):  # (no run is sent to them before every check passed)
+        # (no run is sent to them before every check passed; none start for a folder the store cannot be
+        # written in: that campaign is refused when its store is opened)
+        if ex is not None and _warms_ahead(be, port) and _writable(folder):
             ex.prestart(backend, len(design.runs))
 
     try:
@@ -675,6 +677,16 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
         if ex is not None:
             ex.close(kill=True)
         raise
+
+
+def _writable(folder: Path) -> bool:
+    """Whether this process may write in ``folder``, or create it (in its nearest existing parent)."""
+    import os
+
+    p = Path(os.path.abspath(folder))
+    while not p.exists() and p.parent != p:
+        p = p.parent
+    return p.is_dir() and os.access(p, os.W_OK | os.X_OK)
 
 
 def _warms_ahead(be: Any, port: str | None) -> bool:
