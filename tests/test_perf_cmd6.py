@@ -188,6 +188,9 @@ def test_no_workers_start_ahead_for_a_folder_the_store_cannot_be_written_in(tmp_
     assert _writable(tmp_path) and _writable(tmp_path / "new" / "deeper")  # made in a writable parent
     (tmp_path / "a-file").write_text("x")
     assert not _writable(tmp_path / "a-file" / "c")  # under a file: the store cannot be made there
+    (tmp_path / "theirs").mkdir()
+    (tmp_path / "theirs" / "notes.txt").write_text("mine")
+    assert not _writable(tmp_path / "theirs")  # a folder of someone else's files: the store refuses it
 
 
 def test_no_early_warm_up_for_hardware():

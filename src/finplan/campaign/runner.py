@@ -680,9 +680,17 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
 
 
 def _writable(folder: Path) -> bool:
-    """Whether this process may write in ``folder``, or create it (in its nearest existing parent)."""
+    """Whether this process may write in ``folder``, or create it (in its nearest existing parent), and the
+    folder is one a campaign may use (:func:`~finplan.campaign.folders.check_campaign_folder`; the store
+    raises its error later, in its turn)."""
     import os
 
+    from .folders import check_campaign_folder
+
+    try:
+        check_campaign_folder(folder)
+    except FinplanError:
+        return False
     p = Path(os.path.abspath(folder))
     while not p.exists() and p.parent != p:
         p = p.parent
