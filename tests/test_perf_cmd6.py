@@ -66,6 +66,9 @@ def test_the_compiled_nearest_point_is_cKDTrees_wherever_it_decides():
     _, und = _agrees(warped, rng.uniform(-8, 8, (20000, 2)))
     assert und == 0
     _agrees(warped, rng.uniform(-80, 80, (300, 2)))  # far outside the points' box
+    for scale in (1e-300, 1e-12, 1e150):  # points spanning a sliver, or a vast box: cells sized safely
+        pts = np.column_stack([rng.uniform(0, 1, 3000), rng.uniform(0, 1, 3000) * scale])
+        _agrees(pts, np.column_stack([rng.uniform(0, 1, 300), rng.uniform(0, 1, 300) * scale]))
 
 
 def test_ties_and_degenerate_points_are_left_to_cKDTree():

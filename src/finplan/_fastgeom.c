@@ -1857,12 +1857,12 @@ static PyObject *nearest_2d(PyObject *Py_UNUSED(self), PyObject *args) {
             result = PyLong_FromSsize_t(n);
             goto done;
         }
-        double h = sqrt(wx * wy / (0.5 * (double)m));
-        Py_ssize_t nx = (Py_ssize_t)ceil(wx / h), ny = (Py_ssize_t)ceil(wy / h);
-        if (nx > 4096) nx = 4096;
-        if (ny > 4096) ny = 4096;
-        if (nx < 1) nx = 1;
-        if (ny < 1) ny = 1;
+        double h = sqrt(wx * wy / (0.5 * (double)m)); /* about two points a cell */
+        if (!(h > 0.0) || !isfinite(h))
+            h = wx > wy ? wx : wy;
+        const double fx_cells = ceil(wx / h), fy_cells = ceil(wy / h); /* clamped before any conversion */
+        Py_ssize_t nx = fx_cells >= 4096.0 ? 4096 : (fx_cells >= 1.0 ? (Py_ssize_t)fx_cells : 1);
+        Py_ssize_t ny = fy_cells >= 4096.0 ? 4096 : (fy_cells >= 1.0 ? (Py_ssize_t)fy_cells : 1);
         const double hxc = wx / (double)nx, hyc = wy / (double)ny, hmin = hxc < hyc ? hxc : hyc;
         cell_start = (int64_t *)calloc((size_t)(nx * ny + 1), sizeof(int64_t));
         cell_pt = (int64_t *)malloc((size_t)m * sizeof(int64_t));
@@ -1937,7 +1937,7 @@ static PyObject *nearest_2d(PyObject *Py_UNUSED(self), PyObject *args) {
                     }
                 }
                 /* every point not yet seen is at least ring * hmin away (less a hair for the cell rounding) */
-                const double lb = (double)ring * hmin * (1.0 - 1e-9);
+                const double lb = ((double)ring - 1e-6) * hmin;
                 if (ibest >= 0 && lb * lb > best * (1.0 + gap))
                     break;
             }
