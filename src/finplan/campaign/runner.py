@@ -648,8 +648,6 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
                   start_method: str | None, progress: Callable[[ProgressEvent], None] | None,
                   extra: Mapping[str, Any] | None, max_runs: int | None) -> CampaignResult:
     from .executors import make_executor
-    from .folders import clean_stages
-    from .store import CampaignStore
 
     t0 = time.perf_counter()
     folder = Path(folder)
@@ -658,6 +656,7 @@ def _run_campaign(recipe: "Recipe", folder: str | Path, backend: BackendRef, *, 
     name = _backend_name(backend if isinstance(backend, str) else be)
     ex = make_executor(executor, jobs=jobs, scheduler=scheduler, start_method=start_method) \
         if executor == "local" else None
+
     def prestart() -> None:  # the workers start and warm up while the runs' paths are planned and checked
         # (no run is sent to them before every check passed; none start for a folder the store cannot be
         # written in: that campaign is refused when its store is opened)
