@@ -22,6 +22,7 @@ from ..control import controllers as _c
 from ..control import estimators as _e
 from ..control import filters as _f
 from .atomics import call_sleep, load_acquire, store_release
+from .reduce import PW_BLOCK, pw_leaf  # numpy's pairwise-sum leaf, shared with the reductions
 
 # --- integer configuration: icfg[...] ---------------------------------------------------
 I_CTRL, I_EST, I_ACT, I_IDEAL, I_SUB, I_LOOP_N, I_SENS_N, I_DELAY_N, I_NF = range(9)
@@ -445,44 +446,6 @@ N_STATUS_AHEAD = 7
 AHEAD_READ_EVERY = 1024
 AHEAD_SPINS = 256
 AHEAD_NAP_US = 20
-
-
-#: numpy's pairwise-sum block (finplan.sim.reduce.PW_BLOCK)
-PW_BLOCK = 128
-
-
-def pw_leaf(a, lo, n):
-    """numpy's pairwise sum of a[lo:lo+n] for n <= PW_BLOCK (eight running sums; :func:`finplan.sim.reduce._pw`)."""
-    if n < 8:
-        res = 0.0
-        for i in range(n):
-            res += a[lo + i]
-        return res
-    r0 = a[lo]
-    r1 = a[lo + 1]
-    r2 = a[lo + 2]
-    r3 = a[lo + 3]
-    r4 = a[lo + 4]
-    r5 = a[lo + 5]
-    r6 = a[lo + 6]
-    r7 = a[lo + 7]
-    i = 8
-    end = n - n % 8
-    while i < end:
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
 
 
 def pw_mean(a, n):
@@ -1331,7 +1294,6 @@ if HAVE_NUMBA:
     gen_chunk = _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FLAGS["fastmath"])(_gen_chunk)
     gen_loop = _jit(_gen_loop)
     step_loop = _jit(_loop)
-    pw_leaf = _nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")(pw_leaf)
     pw_mean = _nb.njit(cache=True, nogil=True, error_model="numpy")(pw_mean)
     gen_ahead = _nb.njit(cache=True, nogil=True, error_model="numpy")(gen_ahead)
     gen_speed_max = _nb.njit(cache=True, nogil=True, error_model="numpy", fastmath=_FLAGS["fastmath"])(gen_speed_max)

@@ -23,39 +23,45 @@ __all__ = ["HAVE_NUMBA", "pairwise_sum", "block_means", "step_crossings", "tail_
 PW_BLOCK = 128
 
 
-def _pw(a, lo, n):
-    """numpy's pairwise sum of a[lo:lo+n] (without the start of 0.0)."""
+def pw_leaf(a, lo, n):
+    """numpy's pairwise sum of a[lo:lo+n] for n <= PW_BLOCK (eight running sums), without the start of 0.0:
+    the leaf of :func:`_pw`, and of sim.kernel.pw_mean (which walks the halves without recursion)."""
     if n < 8:
         res = 0.0
         for i in range(n):
             res += a[lo + i]
         return res
+    r0 = a[lo]
+    r1 = a[lo + 1]
+    r2 = a[lo + 2]
+    r3 = a[lo + 3]
+    r4 = a[lo + 4]
+    r5 = a[lo + 5]
+    r6 = a[lo + 6]
+    r7 = a[lo + 7]
+    i = 8
+    end = n - n % 8
+    while i < end:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+def _pw(a, lo, n):
+    """numpy's pairwise sum of a[lo:lo+n] (without the start of 0.0)."""
     if n <= PW_BLOCK:
-        r0 = a[lo]
-        r1 = a[lo + 1]
-        r2 = a[lo + 2]
-        r3 = a[lo + 3]
-        r4 = a[lo + 4]
-        r5 = a[lo + 5]
-        r6 = a[lo + 6]
-        r7 = a[lo + 7]
-        i = 8
-        end = n - n % 8
-        while i < end:
-            r0 += a[lo + i]
-            r1 += a[lo + i + 1]
-            r2 += a[lo + i + 2]
-            r3 += a[lo + i + 3]
-            r4 += a[lo + i + 4]
-            r5 += a[lo + i + 5]
-            r6 += a[lo + i + 6]
-            r7 += a[lo + i + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[lo + i]
-            i += 1
-        return res
+        return pw_leaf(a, lo, n)
     n2 = n // 2
     n2 -= n2 % 8
     return _pw(a, lo, n2) + _pw(a, lo + n2, n - n2)
@@ -300,6 +306,7 @@ try:  # pragma: no branch
     import numba as _nb
 
     _exact = dict(cache=True, nogil=True, error_model="numpy")  # no fastmath: numpy's operations, in order
+    pw_leaf = _nb.njit(**_exact, inline="always")(pw_leaf)  # not recursive: safe to call from another module
     _pw = _nb.njit(**_exact)(_pw)
     pairwise_sum = _nb.njit(**_exact)(pairwise_sum)
     block_means = _nb.njit(**_exact)(block_means)
