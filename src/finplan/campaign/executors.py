@@ -502,6 +502,38 @@ def forkserver_preload(backend: Any = None) -> list[str]:
     return [m for m in dict.fromkeys(mods) if m == "numpy" or m.startswith(("finplan.", "scipy.", "yaml"))]
 
 
+def start_server_early(backend: Any, *, executor: str = "local", start_method: str | None = None,
+                       port: str | None = None) -> bool:
+    """Start the local pool's fork server now, before the command has loaded its recipe: the server's imports
+    and the backend's warm-up (the sim's compiled kernels: :mod:`finplan.sim.warm`) then run on another CPU
+    beside the command's own imports and checks, and every worker it forks later starts warm.  Returns
+    whether it started one.
+
+    Only for the local executor with the fork server start method and a backend that moves no hardware
+    (its capabilities with ``port``); nothing runs in the server until the campaign's checks have passed and
+    the pool sends it work.  Never raises: a server not started here is started by the pool as before.
+    """
+    if executor != "local" or (start_method or default_start_method()) != "forkserver":
+        return False
+    try:
+        from ..backends import effective_capabilities
+        from ..backends.base import RunOptions
+        from .single import resolve_backend
+
+        be = resolve_backend(backend)
+        if getattr(be, "capabilities", None) is None or \
+                effective_capabilities(be, RunOptions(port=port)).moves_hardware:
+            return False
+        import multiprocessing as mp
+        from multiprocessing import forkserver
+
+        mp.get_context("forkserver").set_forkserver_preload(forkserver_preload(backend))
+        forkserver.ensure_running()
+        return True
+    except Exception:  # noqa: BLE001 - the pool starts its server itself, and reports what fails
+        return False
+
+
 def make_executor(name: str, jobs: int = 1, scheduler: str | None = None, start_method: str | None = None) -> Any:
     """The executor called ``name`` (local, dask, inline)."""
     if name == "local":

@@ -92,11 +92,16 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
                                      help="Refuse (before any run) a campaign of more runs than this: design rows "
                                           "x noise conditions x replicates.")) -> None:
     """Run every run of the recipe's designed experiment on a backend; resumes where a killed campaign stopped."""
+    no_stdout(output, "a campaign folder")
+    from ..campaign.executors import start_server_early
+
+    # the pool's fork server imports and warms up on another CPU while the recipe is loaded and checked
+    start_server_early(backend, executor=executor.value, port=port)
+
     from ..campaign.runner import run_campaign
     from ..errors import WorkError
     from ..recipe import load_recipe
 
-    no_stdout(output, "a campaign folder")
     r = load_recipe(recipe, sets)
     if confirm_worst and confirm is None:
         from ..errors import InputError

@@ -1,0 +1,118 @@
+"""Issue 12, seventh pass: a campaign's pool starts warm.
+
+* The fork server loads the simulation's compiled kernels once (``finplan.sim.warm`` among the sim backend's
+  ``warm_modules``), with one thread, so that the workers it forks start with them loaded; it starts no
+  thread of its own before it forks.
+* ``taguchi run`` starts the fork server before it loads the recipe (``start_server_early``): only for the
+  local executor, the fork server start method and a backend that moves no hardware; the results are those
+  of a pool whose server started late.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from campaign_fakes import FakeBackend, HardwareBackend
+
+ROOT = Path(__file__).resolve().parents[1]
+LINUX = sys.platform.startswith("linux")
+
+
+def _py(code: str, env: dict | None = None) -> str:
+    import os
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, **(env or {})})
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+WARM = r'''
+import json, os, threading, time
+import finplan.sim.kernel as K
+t = time.perf_counter()
+import finplan.sim.warm
+loaded = sorted(n for n in dir(K) if hasattr(getattr(K, n), "signatures") and getattr(K, n).signatures)
+print(json.dumps({"threads": threading.active_count(), "env": os.environ.get("FINPLAN_SIM_THREADS"),
+                  "loaded": loaded}))
+'''
+
+
+def test_the_servers_warm_up_loads_the_kernels_with_one_thread_and_leaves_none_running():
+    pytest.importorskip("numba")
+    got = json.loads(_py(WARM))
+    assert got["threads"] == 1  # no helper thread left behind (the server forks its workers next)
+    assert got["env"] is None  # the one-thread setting is taken back
+    assert "gen_loop" in got["loaded"]  # the force loop a worker runs (one thread: inputs made in the loop)
+    got = json.loads(_py(WARM, {"FINPLAN_SIM_THREADS": "2"}))
+    assert got["env"] == "2" and got["threads"] == 1
+
+
+def test_the_sim_backend_has_its_pool_server_warm_up():
+    from finplan.backends.sim import SimBackend
+    from finplan.campaign.executors import forkserver_preload
+
+    assert "finplan.sim.warm" in SimBackend.warm_modules
+    mods = forkserver_preload("sim")
+    assert mods.index("finplan.sim.warm") > mods.index("finplan.sim.engine")
+    assert "finplan.sim.warm" not in forkserver_preload(FakeBackend)
+
+
+def test_no_early_server_for_hardware_other_executors_or_start_methods():
+    from multiprocessing import forkserver
+
+    from finplan.campaign.executors import start_server_early
+
+    before = forkserver._forkserver._forkserver_pid
+    assert not start_server_early(HardwareBackend)
+    assert not start_server_early("sim", executor="dask")
+    assert not start_server_early("sim", start_method="spawn")
+    assert not start_server_early("no-such-backend")
+    assert forkserver._forkserver._forkserver_pid == before  # nothing was started
+
+
+EARLY = r'''
+import multiprocessing as mp
+from multiprocessing import forkserver
+from finplan.campaign.executors import LocalExecutor, forkserver_preload, start_server_early
+ok = start_server_early("sim")
+pid = forkserver._forkserver._forkserver_pid
+ex = LocalExecutor(1)
+ex.prestart("sim", 2)
+ex._settle()
+w = ex.workers[0]
+import psutil
+parent = psutil.Process(w.proc.pid).ppid()
+print(ok, pid is not None, parent == pid, forkserver._forkserver._preload_modules == forkserver_preload("sim"))
+ex.close()
+'''
+
+
+def test_the_pool_forks_its_workers_from_the_server_started_early():
+    if not LINUX:
+        pytest.skip("the fork server is the Linux start method")
+    pytest.importorskip("psutil")
+    assert _py(EARLY).split() == ["True", "True", "True", "True"]
+
+
+def test_taguchi_run_gives_the_same_results_with_the_server_started_early(tmp_path):
+    if not LINUX:
+        pytest.skip("the fork server is the Linux start method")
+    from finplan.campaign.runner import run_campaign
+    from finplan.recipe import load_recipe
+
+    sets = ["path.order=3", "process.duration_s=0.5", "experiment.array=L4",
+            "experiment.factors={feed_mm_s: {key: motion.feed_mm_s, levels: [12.5, 25]}, "
+            "force_n: {key: process.force_n, levels: [0.556, 1.111]}}"]
+    cli = subprocess.run([sys.executable, "-m", "finplan", "taguchi", "run", str(ROOT / "recipes" / "grinding-l18.yaml"),
+                          "--jobs", "2", "-o", str(tmp_path / "cli")] + [a for s in sets for a in ("--set", s)],
+                         capture_output=True, text=True, timeout=600)
+    assert cli.returncode == 0, cli.stderr
+    inline = run_campaign(load_recipe(ROOT / "recipes" / "grinding-l18.yaml", sets), tmp_path / "inline", "sim",
+                          executor="inline")
+    assert (tmp_path / "cli" / "results.csv").read_bytes() == inline.results_csv.read_bytes()
