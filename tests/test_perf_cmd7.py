@@ -116,3 +116,24 @@ def test_taguchi_run_gives_the_same_results_with_the_server_started_early(tmp_pa
     inline = run_campaign(load_recipe(ROOT / "recipes" / "grinding-l18.yaml", sets), tmp_path / "inline", "sim",
                           executor="inline")
     assert (tmp_path / "cli" / "results.csv").read_bytes() == inline.results_csv.read_bytes()
+
+
+def test_the_backends_entry_points_are_looked_up_again_when_the_path_changes(tmp_path):
+    import time
+
+    from backend_install import activate, deactivate, write_dist_info
+    from finplan.backends import backend_names
+
+    names = backend_names()
+    assert "sim" in names and backend_names() == names  # the second lookup from the cache
+    site = tmp_path / "site-packages"
+    site.mkdir()
+    activate(site)  # a new folder on sys.path
+    try:
+        assert backend_names() == names
+        time.sleep(0.05)  # past the filesystem's timestamp granularity
+        write_dist_info(site, "finplan-late", "1.0", {"finplan.backends": {"late": "finplan_late_mod:Backend"}})
+        assert "late" in backend_names()  # installed into a folder already on the path
+    finally:
+        deactivate(site)
+    assert backend_names() == names

@@ -22,6 +22,8 @@ without ``execute``, before the backend is asked to act.
 from __future__ import annotations
 
 import functools
+import os
+import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -69,14 +71,39 @@ class BackendInfo:
                 "available": self.available, "reason": self.reason}
 
 
+def _path_key() -> tuple[tuple[str, int], ...]:
+    """sys.path with each folder's modification time: it changes when a distribution is installed in (or
+    removed from) a folder on the path, or the path itself changes."""
+    key = []
+    for p in sys.path:
+        try:
+            key.append((p, os.stat(p or ".").st_mtime_ns))
+        except (OSError, TypeError, ValueError):
+            key.append((str(p), -1))
+    return tuple(key)
+
+
+_EP_CACHE: dict[tuple[tuple[str, int], ...], list[Any]] = {}
+
+
 def _entry_points() -> list[Any]:
+    """The ``finplan.backends`` entry points, the first distribution on sys.path winning for a name; looked up
+    again only when sys.path or a folder on it has changed (a scan of the installed distributions costs
+    about 10 ms, which every run of a campaign paid)."""
+    key = _path_key()
+    hit = _EP_CACHE.get(key)
+    if hit is not None:
+        return list(hit)
     from importlib.metadata import entry_points
 
     seen: dict[str, Any] = {}
     for ep in entry_points(group=GROUP):
         # the first distribution on sys.path wins, as the import system would
         seen.setdefault(ep.name, ep)
-    return [seen[k] for k in sorted(seen)]
+    found = [seen[k] for k in sorted(seen)]
+    _EP_CACHE.clear()
+    _EP_CACHE[key] = found
+    return list(found)
 
 
 def _origin(ep: Any) -> tuple[str, str]:
