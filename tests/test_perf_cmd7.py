@@ -137,3 +137,52 @@ def test_the_backends_entry_points_are_looked_up_again_when_the_path_changes(tmp
     finally:
         deactivate(site)
     assert backend_names() == names
+
+
+def test_a_refused_campaign_does_not_wait_for_the_early_servers_warm_up(tmp_path):
+    if not LINUX:
+        pytest.skip("the fork server is the Linux start method")
+    import time
+
+    cmd = [sys.executable, "-m", "finplan", "taguchi", "run", str(ROOT / "recipes" / "grinding-l18.yaml"),
+           "-o", str(tmp_path / "c"), "--set", "experiment.response=nope"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.wait(timeout=300)
+    t = time.monotonic()
+    _, err = p.communicate(timeout=300)  # the pipes close with the command: no server left holding them
+    assert p.returncode == 2 and b"experiment.response" in err and err.count(b"\n") == 1
+    assert time.monotonic() - t < 0.5 * max(1.0, _loaded())  # a held pipe waited out the warm-up (1-2 s)
+    assert not (tmp_path / "c").exists()
+
+
+def _loaded() -> float:
+    import os
+
+    try:
+        return os.getloadavg()[0] / (os.cpu_count() or 1)
+    except OSError:  # pragma: no cover
+        return 1.0
+
+
+def test_the_early_server_is_stopped_and_a_later_pool_starts_its_own():
+    if not LINUX:
+        pytest.skip("the fork server is the Linux start method")
+    out = _py(r'''
+import os
+from multiprocessing import forkserver
+from finplan.campaign.executors import LocalExecutor, server_started_early
+with server_started_early("sim") as started:
+    pid = forkserver._forkserver._forkserver_pid
+try:
+    os.kill(pid, 0)
+    alive = True
+except ProcessLookupError:
+    alive = False
+ex = LocalExecutor(1)
+ex.prestart("sim", 1)
+ex._settle()
+ok = ex.workers[0].proc.is_alive()
+ex.close()
+print(started, alive, forkserver._forkserver._forkserver_pid not in (None, pid), ok)
+''')
+    assert out.split() == ["True", "False", "True", "True"]

@@ -31,6 +31,7 @@ returns.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
@@ -502,12 +503,16 @@ def forkserver_preload(backend: Any = None) -> list[str]:
     return [m for m in dict.fromkeys(mods) if m == "numpy" or m.startswith(("finplan.", "scipy.", "yaml"))]
 
 
+#: the fork server's pid when :func:`start_server_early` started it (None: it did not)
+_EARLY_SERVER: list[int] = []
+
+
 def start_server_early(backend: Any, *, executor: str = "local", start_method: str | None = None,
                        port: str | None = None) -> bool:
     """Start the local pool's fork server now, before the command has loaded its recipe: the server's imports
     and the backend's warm-up (the sim's compiled kernels: :mod:`finplan.sim.warm`) then run on another CPU
     beside the command's own imports and checks, and every worker it forks later starts warm.  Returns
-    whether it started one.
+    whether it started one (:func:`stop_server_early` stops it).
 
     Only for the local executor with the fork server start method and a backend that moves no hardware
     (its capabilities with ``port``); nothing runs in the server until the campaign's checks have passed and
@@ -527,11 +532,48 @@ def start_server_early(backend: Any, *, executor: str = "local", start_method: s
         import multiprocessing as mp
         from multiprocessing import forkserver
 
+        if forkserver._forkserver._forkserver_pid is not None:  # one runs already (or ran): the pool's
+            return False
         mp.get_context("forkserver").set_forkserver_preload(forkserver_preload(backend))
         forkserver.ensure_running()
+        pid = forkserver._forkserver._forkserver_pid
+        if pid is None:  # pragma: no cover - ensure_running always starts one
+            return False
+        _EARLY_SERVER[:] = [pid]
         return True
     except Exception:  # noqa: BLE001 - the pool starts its server itself, and reports what fails
         return False
+
+
+def stop_server_early() -> None:
+    """Stop the fork server :func:`start_server_early` started, at once, whether or not it is still importing
+    and warming up (a command that ends early, refused, must not leave it holding the command's standard
+    output and error open until its warm-up ends); the pool's workers are stopped before.  The next pool
+    starts a new server.  Never raises."""
+    if not _EARLY_SERVER:
+        return
+    pid = _EARLY_SERVER.pop()
+    try:
+        from multiprocessing import forkserver
+
+        server = forkserver._forkserver
+        if server._forkserver_pid != pid:
+            return
+        os.kill(pid, signal.SIGKILL)
+        server._stop()  # reaps it, closes its pipe and forgets its address
+    except Exception:  # noqa: BLE001 - nothing is left to do for a server already gone
+        pass
+
+
+@contextlib.contextmanager
+def server_started_early(backend: Any, *, executor: str = "local", port: str | None = None) -> Iterator[bool]:
+    """:func:`start_server_early` for the block, :func:`stop_server_early` after it, however it ends."""
+    started = start_server_early(backend, executor=executor, port=port)
+    try:
+        yield started
+    finally:
+        if started:
+            stop_server_early()
 
 
 def make_executor(name: str, jobs: int = 1, scheduler: str | None = None, start_method: str | None = None) -> Any:

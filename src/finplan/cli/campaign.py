@@ -93,11 +93,18 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
                                           "x noise conditions x replicates.")) -> None:
     """Run every run of the recipe's designed experiment on a backend; resumes where a killed campaign stopped."""
     no_stdout(output, "a campaign folder")
-    from ..campaign.executors import start_server_early
+    from ..campaign.executors import server_started_early
 
-    # the pool's fork server imports and warms up on another CPU while the recipe is loaded and checked
-    start_server_early(backend, executor=executor.value, port=port)
+    # the pool's fork server imports and warms up on another CPU while the recipe is loaded and checked (and
+    # is stopped when the command ends, so that a refused campaign does not wait for its warm-up)
+    with server_started_early(backend, executor=executor.value, port=port):
+        _run(recipe, backend, output, jobs, executor, scheduler, restart, analyze, sets, timeout_s, execute, port,
+             no_run_files, rerun, confirm, confirm_worst, max_runs)
 
+
+def _run(recipe, backend, output, jobs, executor, scheduler, restart, analyze, sets, timeout_s, execute, port,
+         no_run_files, rerun, confirm, confirm_worst, max_runs) -> None:
+    """:func:`run`'s body."""
     from ..campaign.runner import run_campaign
     from ..errors import WorkError
     from ..recipe import load_recipe
