@@ -1,16 +1,14 @@
-"""Issue 12, seventh pass: a campaign's pool starts warm.
+"""Issue 12, seventh pass: a campaign's pool starts sooner, and a run finds its backend without a scan.
 
-* The fork server loads the simulation's compiled kernels once (``finplan.sim.warm`` among the sim backend's
-  ``warm_modules``), with one thread, so that the workers it forks start with them loaded; it starts no
-  thread of its own before it forks.
 * ``taguchi run`` starts the fork server before it loads the recipe (``start_server_early``): only for the
   local executor, the fork server start method and a backend that moves no hardware; the results are those
-  of a pool whose server started late.
+  of a pool whose server started late; the server is stopped when the command ends (a refused campaign's
+  pipes close with it).
+* The backends' entry points are scanned once per state of sys.path (and its folders), not on every run.
 """
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -30,37 +28,6 @@ def _py(code: str, env: dict | None = None) -> str:
                          env={**os.environ, **(env or {})})
     assert out.returncode == 0, out.stderr
     return out.stdout
-
-
-WARM = r'''
-import json, os, threading, time
-import finplan.sim.kernel as K
-t = time.perf_counter()
-import finplan.sim.warm
-loaded = sorted(n for n in dir(K) if hasattr(getattr(K, n), "signatures") and getattr(K, n).signatures)
-print(json.dumps({"threads": threading.active_count(), "env": os.environ.get("FINPLAN_SIM_THREADS"),
-                  "loaded": loaded}))
-'''
-
-
-def test_the_servers_warm_up_loads_the_kernels_with_one_thread_and_leaves_none_running():
-    pytest.importorskip("numba")
-    got = json.loads(_py(WARM))
-    assert got["threads"] == 1  # no helper thread left behind (the server forks its workers next)
-    assert got["env"] is None  # the one-thread setting is taken back
-    assert "gen_loop" in got["loaded"]  # the force loop a worker runs (one thread: inputs made in the loop)
-    got = json.loads(_py(WARM, {"FINPLAN_SIM_THREADS": "2"}))
-    assert got["env"] == "2" and got["threads"] == 1
-
-
-def test_the_sim_backend_has_its_pool_server_warm_up():
-    from finplan.backends.sim import SimBackend
-    from finplan.campaign.executors import forkserver_preload
-
-    assert "finplan.sim.warm" in SimBackend.warm_modules
-    mods = forkserver_preload("sim")
-    assert mods.index("finplan.sim.warm") > mods.index("finplan.sim.engine")
-    assert "finplan.sim.warm" not in forkserver_preload(FakeBackend)
 
 
 def test_no_early_server_for_hardware_other_executors_or_start_methods():
@@ -139,7 +106,7 @@ def test_the_backends_entry_points_are_looked_up_again_when_the_path_changes(tmp
     assert backend_names() == names
 
 
-def test_a_refused_campaign_does_not_wait_for_the_early_servers_warm_up(tmp_path):
+def test_a_refused_campaign_does_not_wait_for_the_early_servers_imports(tmp_path):
     if not LINUX:
         pytest.skip("the fork server is the Linux start method")
     import time
@@ -151,7 +118,7 @@ def test_a_refused_campaign_does_not_wait_for_the_early_servers_warm_up(tmp_path
     t = time.monotonic()
     _, err = p.communicate(timeout=300)  # the pipes close with the command: no server left holding them
     assert p.returncode == 2 and b"experiment.response" in err and err.count(b"\n") == 1
-    assert time.monotonic() - t < 0.5 * max(1.0, _loaded())  # a held pipe waited out the warm-up (1-2 s)
+    assert time.monotonic() - t < 0.5 * max(1.0, _loaded())  # a held pipe waited out the server's imports (1-2 s)
     assert not (tmp_path / "c").exists()
 
 

@@ -103,7 +103,7 @@ class SimBackend:
     capabilities = Capabilities(simulate=True)
     #: what a campaign's fork server imports once for the workers it forks (their warm_up() then only loads
     #: the compiled kernels): the simulation, the removal map's FFT and resampling
-    warm_modules = ("finplan.sim.engine", "scipy.fft", "scipy.ndimage", "finplan.sim.warm")
+    warm_modules = ("finplan.sim.engine", "scipy.fft", "scipy.ndimage")
 
     def warm_up(self) -> None:
         """Import the simulation and load its compiled kernels from numba's on-disk cache (about 0.3 s for

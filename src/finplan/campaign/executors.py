@@ -510,9 +510,9 @@ _EARLY_SERVER: list[int] = []
 def start_server_early(backend: Any, *, executor: str = "local", start_method: str | None = None,
                        port: str | None = None) -> bool:
     """Start the local pool's fork server now, before the command has loaded its recipe: the server's imports
-    and the backend's warm-up (the sim's compiled kernels: :mod:`finplan.sim.warm`) then run on another CPU
-    beside the command's own imports and checks, and every worker it forks later starts warm.  Returns
-    whether it started one (:func:`stop_server_early` stops it).
+    (:func:`forkserver_preload`) then run on another CPU beside the command's own imports and checks, and the
+    pool's workers fork from it that much sooner.  Returns whether it started one (:func:`stop_server_early`
+    stops it).
 
     Only for the local executor with the fork server start method and a backend that moves no hardware
     (its capabilities with ``port``); nothing runs in the server until the campaign's checks have passed and
