@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from campaign_fakes import FakeBackend, HardwareBackend
@@ -153,3 +154,75 @@ ex.close()
 print(started, alive, forkserver._forkserver._forkserver_pid not in (None, pid), ok)
 ''')
     assert out.split() == ["True", "False", "True", "True"]
+
+
+# --- the roughness patch's passes, a compiled call each -------------------------------------------------------
+
+def _samples(m, seed, spread=1.0, dist=0.0):
+    from finplan.sim.removal import RemovalSamples
+
+    rng = np.random.default_rng(seed)
+    x = np.linspace(-spread, spread, m) + rng.normal(0.0, 0.01, m)
+    y = dist + 0.1 * np.sin(np.linspace(0.0, 9.0, m))
+    ang = rng.uniform(0.0, 2.0 * np.pi, m)
+    return RemovalSamples(np.column_stack([x, y]), rng.uniform(5.0, 15.0, m), np.full(m, 3000.0),
+                          np.full(m, 0.0005), np.column_stack([np.cos(ang), np.sin(ang)]), np.full(m, 12.0))
+
+
+CASES = [  # footprint (kind, sigma, radius, diameter), spec overrides, samples' spread and offset
+    (("gaussian", 0.4, 1.2, 1.6), {}, 1.0, 0.0),
+    (("gaussian", 19.0, 57.0, 76.0), {"sa_um": 0.8}, 3.0, 0.0),       # a pad far wider than the patch
+    (("gaussian", 0.2, 0.6, 0.8), {"scratch_depth_um": 0.0}, 1.0, 0.2),  # no scratch: no grit drawn
+    (("flat", 0.4, 0.5, 1.0), {}, 1.0, 0.0),
+    (("gaussian", 0.4, 1.2, 1.6), {"pad_stiffness_n_mm3": 1e-6}, 1.0, 0.0),  # every cell beyond the table
+    (("gaussian", 0.4, 1.2, 1.6), {}, 1.0, 50.0),                     # no sample reaches the patch: no pass
+]
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_the_passes_replayed_a_compiled_call_each_are_the_loops_bits(case, monkeypatch):
+    """roughness._replay_one_call (the random draws first, then a pass a compiled call after numpy's sort)
+    against the Python loop over the passes: the same heights and figures, bit for bit, and the generator
+    left in the same state."""
+    pytest.importorskip("numba")
+    from finplan.sim import roughness as R
+    from finplan.sim.removal import Footprint
+    from finplan.sim.spec import RemovalSpec
+
+    fp_args, over, spread, dist = CASES[case]
+    s = _samples(700, case, spread, dist)
+    fp = Footprint(*fp_args)
+    spec = RemovalSpec(patch_mm=0.5, resolution_um=10, **over)
+    monkeypatch.setattr(R, "PATCH_THREAD_WORK", 10 ** 18)  # one band: the compiled call
+    ra, rb = np.random.default_rng(4), np.random.default_rng(4)
+    fast = R.process_patch(s, fp, spec, (0.0, 0.0), ra)
+    monkeypatch.setattr(R, "COMPILED_REPLAY", False)
+    loop = R.process_patch(s, fp, spec, (0.0, 0.0), rb)
+    assert fast.passes == loop.passes
+    assert (fast.passes >= 1) if dist < 10.0 else (fast.passes == 0)
+    assert np.array_equal(fast.after_um, loop.after_um)
+    assert (fast.sa_after_um, fast.sq_after_um, fast.ra_um) == (loop.sa_after_um, loop.sq_after_um, loop.ra_um)
+    assert ra.random() == rb.random()
+    if dist < 10.0:
+        assert not np.array_equal(fast.after_um, fast.before_um)
+
+
+@pytest.mark.parametrize("n", [8, 9, 100, 2500, 10000])
+def test_the_compiled_bearing_table_is_numpys(n):
+    """roughness._bearing_into (compiled) against _bearing_table and level_slopes (numpy): the same levels,
+    pressures and slopes, with repeated heights, zeros of both signs and a flat field among the cases."""
+    pytest.importorskip("numba")
+    from finplan.sim import roughness as R
+    from finplan.tolerances import TINY
+
+    rng = np.random.default_rng(n)
+    fields = [rng.normal(0.0, 3.0, n), np.round(rng.normal(0.0, 3.0, n), 1), np.full(n, 2.5),
+              np.where(rng.random(n) < 0.3, 0.0, rng.normal(0.0, 1.0, n)) * np.where(rng.random(n) < 0.5, 1, -1)]
+    for h in fields:
+        for k_pad in (50.0, 1e-6):
+            hc, p = R._bearing_table(h, k_pad)
+            sl = R.level_slopes(hc, p)
+            hs = np.sort(h)
+            lv, cs, hc2, p2, sl2 = np.empty(160), np.empty(n + 1), np.empty(160), np.empty(160), np.empty(160)
+            R._bearing_into(hs, k_pad, lv, cs, hc2, p2, sl2, TINY)
+            assert np.array_equal(hc, hc2) and np.array_equal(p, p2) and np.array_equal(sl, sl2)

@@ -466,6 +466,94 @@ except ImportError:  # pragma: no cover
     pass
 
 
+def _bearing_into(hs, k_pad, levels, csum, hc_tab, p_tab, slope, tiny):
+    """:func:`_bearing_table` and :func:`level_slopes` from the heights ``hs`` (n,) sorted ascending, into the
+    (m,) rows ``hc_tab``, ``p_tab`` and ``slope`` (``csum`` (n + 1,) scratch; ``levels`` (m,)): numpy's
+    operations one by one, in their order (the heights descending, numpy.linspace's arithmetic, the
+    sequential cumulative sum, searchsorted's count of heights at or above each level): the same values."""
+    n = hs.shape[0]
+    m = levels.shape[0]
+    top = hs[n - 1]  # hs[n - 1 - q] is the q-th largest
+    bot = hs[0]
+    # numpy.linspace(top, bot, m): i * step + top, the last value bot (its special case for a zero step)
+    delta = bot - top
+    div = m - 1
+    step = delta / div
+    for i in range(m):
+        if step == 0.0:
+            levels[i] = (i / div) * delta + top
+        else:
+            levels[i] = i * step + top
+    levels[m - 1] = bot
+    csum[0] = 0.0
+    for q in range(n):
+        csum[q + 1] = csum[q] + hs[n - 1 - q]
+    for i in range(m):
+        # cells at or above levels[i] (numpy.searchsorted(-hs_descending, -levels, side="right"))
+        lo = 0
+        hi = n
+        lev = levels[i]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if -hs[n - 1 - mid] <= -lev:
+                lo = mid + 1
+            else:
+                hi = mid
+        c = lo
+        p_tab[i] = k_pad * (csum[c] - c * lev) / n / 1000.0
+        hc_tab[i] = lev
+    for i in range(m - 1):
+        d = p_tab[i + 1] - p_tab[i]
+        if not (d >= tiny or d != d):  # numpy.maximum(d, TINY), NaN kept
+            d = tiny
+        slope[i] = (hc_tab[i + 1] - hc_tab[i]) / d
+    slope[m - 1] = 0.0
+
+
+def _replay_pass(k, h, hs, xs, ys, fs, vs, dts, plo, sgx, sgy, sgf, sux, suy, soff, slo, kp, k_pad, code, sigma,
+                 radius, cx0, cy0, res_mm, floor_rel, fast_rows, depth_ref, p_ref, expo, width_um, res_um, tiny,
+                 gx, gy, levels, csum, hc_tab, p_tab, slope, lut):
+    """Pass k of :func:`_replay` in one compiled call (one band of rows), given the heights sorted ascending
+    in ``hs`` (numpy's sort, the caller's): the bearing table, the mean height and the lookup table of the
+    heights as the pass begins, the samples plo[k]..plo[k+1]-1 of ``xs`` ... ``dts`` replayed
+    (:func:`_pass_kernel`), then the scratches slo[k]..slo[k+1]-1 of ``sgx`` ... ``soff`` cut
+    (:func:`_scratch_kernel`).  The random draws were made before, in the order the Python loop makes them
+    (none depends on the heights); everything else is that loop's arithmetic: the same heights."""
+    ny, nx = h.shape
+    _bearing_into(hs, k_pad, levels, csum, hc_tab, p_tab, slope, tiny)
+    mean_h = pw_mean(h.reshape(-1), ny * nx)
+    m = p_tab.shape[0]
+    top = p_tab[m - 1]
+    if top > 0.0:  # level_lut
+        dp = top / (lut.shape[0] - 1)
+        _lut_merge(p_tab, dp, lut)
+        use = lut
+        inv_dp = 1.0 / dp
+    else:
+        use = np.ones(1, dtype=np.int64)
+        inv_dp = 0.0
+    a = plo[k]
+    b = plo[k + 1]
+    _pass_kernel(h, xs[a:b], ys[a:b], fs[a:b], vs[a:b], dts[a:b], kp, k_pad, code, sigma, radius,
+                 cx0, cy0, res_mm, hc_tab, p_tab, mean_h, use, inv_dp, gx, gy, slope, floor_rel, 0, ny, fast_rows)
+    c = slo[k]
+    d = slo[k + 1]
+    if d > c:
+        _scratch_kernel(h, sgx[c:d], sgy[c:d], sgf[c:d], sux[c:d], suy[c:d], soff[c:d], depth_ref, p_ref, expo,
+                        width_um, res_um, code, sigma, radius, hc_tab, p_tab, mean_h, k_pad, 0.1, slope)
+
+
+_replay_pass_c = None
+try:
+    from .kernel import HAVE_NUMBA as _HAVE_NUMBA, pw_mean
+
+    if _HAVE_NUMBA:
+        _bearing_into = _njit(cache=True, nogil=True, error_model="numpy")(_bearing_into)
+        _replay_pass_c = _njit(cache=True, nogil=True, error_model="numpy")(_replay_pass)
+except ImportError:  # pragma: no cover
+    pass
+
+
 @dataclass(frozen=True)
 class PatchResult:
     """The roughness patch before and after.
@@ -623,9 +711,61 @@ def _row_bands(n: int, work: int) -> list[tuple[int, int]]:
     return [(0, n // 2), (n // 2, n)]
 
 
+#: :func:`_replay` makes the passes of one band of rows in one compiled call (False: the Python loop, as the
+#: tests compare)
+COMPILED_REPLAY = True
+
+
+def _replay_one_call(passes, h, samples, fp, removal, center_mm, rng, scratch, consts) -> None:
+    """:func:`_replay` of one band, a pass a compiled call (:func:`_replay_pass`) after numpy's sort of the
+    heights: every pass's random draws first, in the order the loop makes them (a pass's scratch count from
+    its travel, then the samples the grits cut at and their offsets: none depends on the heights), the
+    samples and grits of all passes gathered into one array each."""
+    cx0, cy0, res_mm, res_um, k_pad, p_ref, preston, span_um, travel, r_sc = consts
+    plo = np.zeros(len(passes) + 1, dtype=np.int64)
+    slo = np.zeros(len(passes) + 1, dtype=np.int64)
+    picks, offs = [], []
+    depth = float(removal.scratch_depth_um)
+    for k, sel in enumerate(passes):
+        plo[k + 1] = plo[k] + len(sel)
+        ell = float(travel[sel].sum())
+        count = rng.poisson(removal.scratch_per_mm * span_um / 1000.0 * ell / (2.0 * r_sc)) if ell > 0 else 0
+        if count and depth > 0:
+            picks.append(rng.choice(sel, size=count, p=travel[sel] / ell))
+            offs.append(rng.uniform(-0.5 * span_um, 0.5 * span_um, count))
+            slo[k + 1] = slo[k] + count
+        else:
+            slo[k + 1] = slo[k]
+    sel_all = np.concatenate(passes)
+    xy = samples.xy_mm[sel_all]
+    pick = np.concatenate(picks) if picks else np.zeros(0, dtype=np.int64)
+    c = np.ascontiguousarray
+    args = (c(xy[:, 0]), c(xy[:, 1]), c(samples.force_n[sel_all]), c(samples.v_rel_mm_s[sel_all]),
+            c(samples.dt_s[sel_all]), plo, c((samples.xy_mm[pick, 0] - center_mm[0]) * 1000.0),
+            c((samples.xy_mm[pick, 1] - center_mm[1]) * 1000.0), c(samples.force_n[pick]),
+            c(samples.dir_xy[pick, 0]), c(samples.dir_xy[pick, 1]),
+            c(np.concatenate(offs) if offs else np.zeros(0), dtype=float), slo,
+            preston, k_pad, fp.code, fp.sigma_mm, fp.radius_mm, cx0, cy0, res_mm, TOL.level_floor_rel, FAST_ROWS,
+            depth, p_ref, float(removal.scratch_exponent), float(removal.scratch_width_um), res_um, TINY,
+            scratch[0], scratch[1])
+    m = 160  # _bearing_table's levels
+    tables = (np.empty(m), np.empty(h.size + 1), np.empty(m), np.empty(m), np.empty(m),
+              np.empty(LUT_PER_LEVEL * m + 1, dtype=np.int64))
+    flat = h.reshape(-1)
+    hs = np.empty(h.size)
+    for k in range(len(passes)):
+        np.copyto(hs, flat)
+        hs.sort()  # numpy's (vectorised) sort; the rest of the pass compiled
+        _replay_pass_c(k, h, hs, *args, *tables)
+
+
 def _replay(passes, h, samples, fp, removal, center_mm, rng, reference, bands, scratch, pool, consts) -> None:
     """:func:`process_patch`'s passes: each pass's bearing table, its samples replayed (in ``bands`` of rows,
-    the first in this thread and the others in ``pool``), then its scratches."""
+    the first in this thread and the others in ``pool``), then its scratches.  With one band and the
+    compiled kernels, the passes run in one compiled call (:func:`_replay_one_call`): the same heights."""
+    if COMPILED_REPLAY and _replay_pass_c is not None and not reference and len(bands) == 1 and passes:
+        _replay_one_call(passes, h, samples, fp, removal, center_mm, rng, scratch[0], consts)
+        return
     cx0, cy0, res_mm, res_um, k_pad, p_ref, preston, span_um, travel, r_sc = consts
     for sel in passes:
         hc_tab, p_tab = _bearing_table(h, k_pad)
