@@ -226,3 +226,63 @@ def test_the_compiled_bearing_table_is_numpys(n):
             lv, cs, hc2, p2, sl2 = np.empty(160), np.empty(n + 1), np.empty(160), np.empty(160), np.empty(160)
             R._bearing_into(hs, k_pad, lv, cs, hc2, p2, sl2, TINY)
             assert np.array_equal(hc, hc2) and np.array_equal(p, p2) and np.array_equal(sl, sl2)
+
+
+# --- the plane chart's undecided seeds without scipy.spatial ---------------------------------------------------
+
+def _plate_seed():
+    from finplan.geometry import load_surface
+    from finplan.toolpaths import region
+
+    from conftest import SURFACES
+
+    surf = load_surface(SURFACES / "plate.yaml")
+    return region, region._seed_grid(surf, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+
+
+def test_the_undecided_seeds_are_cKDTrees_where_unique_and_the_first_nearest_on_a_tie():
+    cKDTree = pytest.importorskip("scipy.spatial").cKDTree
+    region, seed = _plate_seed()
+    pts = seed.pts
+    rng = np.random.default_rng(11)
+    q = rng.uniform(pts.min(axis=0), pts.max(axis=0), (3000, 2))
+    tree = cKDTree(pts)
+    assert (seed._closest(q) == tree.query(q)[1]).all()  # unique nearest: cKDTree's answer
+    mid = 0.5 * (pts[:-1] + pts[1:])[::97]  # halfway between neighbours: exact ties
+    got = seed._closest(mid)
+    d = ((pts[None, :, :] - mid[:, None, :]) ** 2).sum(axis=2)
+    best = d.min(axis=1)
+    assert (d[np.arange(len(mid)), got] == best).all()  # a nearest one ...
+    assert (got == np.argmax(d == best[:, None], axis=1)).all()  # ... the first of them
+    with pytest.raises(ValueError):  # a point that is not finite: cKDTree's error, as before
+        seed.nearest(np.array([[np.nan, 0.0]]))
+
+
+@pytest.mark.parametrize("name", ["sim-seed000-pidff.yaml", "sim-seed004-hfi.yaml", "hybrid-seed004-saddle.yaml"])
+def test_plans_with_undecided_seeds_are_the_same_bits_without_cKDTree(name, monkeypatch):
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.toolpaths import region
+
+    calls = []
+    seen = region._SeedGrid.nearest
+
+    def counting(self, c):
+        out = seen(self, c)
+        calls.append(len(c))
+        return out
+
+    monkeypatch.setattr(region._SeedGrid, "nearest", counting)
+    fast = plan(load_recipe(ROOT / "recipes" / name)).trajectory
+    monkeypatch.setattr(region, "SEED_BRUTE_MAX", -1)  # every undecided point to cKDTree, as before
+    ref = plan(load_recipe(ROOT / "recipes" / name)).trajectory
+    assert calls
+    for key in ("t_s", "points_mm", "quats_wxyz", "feed_mm_s", "normals"):
+        assert np.asarray(getattr(fast, key)).tobytes() == np.asarray(getattr(ref, key)).tobytes(), key
+
+
+def test_a_sim_recipe_on_the_plate_plans_without_importing_scipy_spatial():
+    out = _py("import sys\nfrom finplan.recipe import load_recipe\nfrom finplan.planning import plan\n"
+              f"plan(load_recipe({str(ROOT / 'recipes' / 'sim-seed000-pidff.yaml')!r}))\n"
+              "print('scipy.spatial' in sys.modules)")
+    assert out.split() == ["False"]

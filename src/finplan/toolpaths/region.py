@@ -420,6 +420,9 @@ class PlaneChart(Chart):
 
 #: parameters per side of the grid that seeds the Newton inversion of a plane chart on a parametric surface
 SEED_GRID_N = 129
+#: chart points whose nearest seed the compiled search left undecided, up to which :meth:`_SeedGrid.nearest`
+#: measures every seed's distance instead of building scipy's cKDTree (a few hundred in a shipped recipe)
+SEED_BRUTE_MAX = 4096
 
 
 class _SeedGrid:
@@ -431,17 +434,37 @@ class _SeedGrid:
 
     def nearest(self, c: FloatArray) -> np.ndarray:
         """The index of the nearest grid point to each chart point of ``c`` (n, 2): scipy's
-        ``cKDTree(pts).query(c)`` answer, from the compiled search where it is certain (a unique nearest)
-        and from cKDTree itself for the rest (ties; or every point, without the compiled module)."""
+        ``cKDTree(pts).query(c)`` answer, from the compiled search where it is certain (a unique nearest);
+        the few points it leaves (a nearest not unique by more than ``TOL.seed_tie_rel``: on a regular grid,
+        points halfway between two) by every grid point's distance, the first of the nearest taken
+        (:meth:`_closest`); cKDTree for every point without the compiled module, for more than
+        :data:`SEED_BRUTE_MAX` left, and for a point that is not finite (its ValueError)."""
         c = np.ascontiguousarray(c, dtype=np.float64)
         idx = np.empty(len(c), dtype=np.int64)
         undecided = len(c)
         if _fg is not None and hasattr(_fg, "nearest_2d") and len(c):
             undecided = _fg.nearest_2d(self.pts, c, idx, TOL.seed_tie_rel)
-        if undecided:  # scipy.spatial's import (0.1-0.3 s) only where it is needed
-            rows = np.flatnonzero(idx < 0) if undecided < len(c) else slice(None)
-            idx[rows] = self.tree().query(c[rows])[1]
+        if undecided:
+            rows = np.flatnonzero(idx < 0) if undecided < len(c) else np.arange(len(c))
+            q = c[rows]
+            if len(rows) <= SEED_BRUTE_MAX and np.isfinite(q).all():
+                idx[rows] = self._closest(q)
+            else:  # scipy.spatial's import (0.3-0.5 s in a fresh process) only where it is needed
+                idx[rows] = self.tree().query(q)[1]
         return idx
+
+    def _closest(self, q: FloatArray) -> np.ndarray:
+        """The first of the grid points nearest to each point of ``q`` (k, 2), by the squared distance to
+        every one, (x - px)^2 + (y - py)^2 as cKDTree sums it: its answer wherever the nearest is unique, and
+        a fixed one (the lowest index) where it is not."""
+        px, py = self.pts[:, 0], self.pts[:, 1]
+        out = np.empty(len(q), dtype=np.int64)
+        step = max(1, (1 << 20) // max(len(px), 1))  # rows of distances per block: about 8 MB
+        for a in range(0, len(q), step):
+            b = min(a + step, len(q))
+            d = (px[None, :] - q[a:b, 0:1]) ** 2 + (py[None, :] - q[a:b, 1:2]) ** 2
+            out[a:b] = np.argmin(d, axis=1)
+        return out
 
     def tree(self) -> Any:
         if self._tree is None:
