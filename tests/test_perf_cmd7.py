@@ -286,3 +286,69 @@ def test_a_sim_recipe_on_the_plate_plans_without_importing_scipy_spatial():
               f"plan(load_recipe({str(ROOT / 'recipes' / 'sim-seed000-pidff.yaml')!r}))\n"
               "print('scipy.spatial' in sys.modules)")
     assert out.split() == ["False"]
+
+
+# --- the removal map without scipy ------------------------------------------------------------------------------
+
+def test_next_fast_len_real_is_scipys():
+    sfft = pytest.importorskip("scipy.fft")
+    from finplan.sim.removal import next_fast_len_real
+
+    ns = list(range(1, 5001)) + [9973, 65537, 100_003, 1_000_003, 2 ** 20 + 1]
+    assert [next_fast_len_real(n) for n in ns] == [sfft.next_fast_len(n, True) for n in ns]
+
+
+@pytest.mark.parametrize("shape, kshape", [((1, 1), (1, 1)), ((7, 300), (21, 21)), ((120, 95), (33, 9)),
+                                           ((251, 257), (64, 64))])
+def test_the_removal_maps_numpy_fft_is_scipy_ffts_bits(shape, kshape, monkeypatch):
+    """convolve_spectrum with numpy.fft (one thread) against scipy.fft on one and on two threads, and the
+    whole-grid reference: the same values bit for bit (pocketfft in both)."""
+    pytest.importorskip("scipy.fft")
+    from finplan.sim import removal as RM
+
+    rng = np.random.default_rng(shape[0])
+    a, k = rng.random(shape), rng.random(kshape)
+    RM._LAST_SPECTRUM.clear()
+    one = RM.convolve_spectrum(a, RM.kernel_spectrum(a.shape, k))
+    for workers in (1, 2):
+        RM._LAST_SPECTRUM.clear()
+        monkeypatch.setattr(RM, "_fft_module", lambda w: __import__("scipy.fft", fromlist=["fft"]))
+        monkeypatch.setattr(RM, "_fft_workers", lambda cells, w=workers: w)
+        ref = RM.convolve_spectrum(a, RM.kernel_spectrum(a.shape, k))
+        monkeypatch.undo()
+        assert np.array_equal(one, ref), workers
+    full = RM.convolve_same_2d(a, k)
+    assert np.allclose(one, full, rtol=1e-12, atol=1e-12 * np.abs(full).max())
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (9, 1), (40, 33)])
+def test_the_removal_maps_bilinear_depth_is_map_coordinates_bits(shape):
+    ndimage = pytest.importorskip("scipy.ndimage")
+    from finplan.sim.removal import RemovalMap
+
+    rng = np.random.default_rng(sum(shape))
+    depth = rng.normal(0.0, 5.0, shape) * 10 ** rng.uniform(-3, 3)
+    rm = RemovalMap(depth, (-1.5, 2.0), 0.25)
+    m = 4000
+    xy = np.column_stack([rng.uniform(-4.0, -1.5 + shape[1] * 0.25 + 2.0, m),
+                          rng.uniform(-1.0, 2.0 + shape[0] * 0.25 + 3.0, m)])
+    xy[:50] = np.round(xy[:50] * 4.0) / 4.0  # on the cells' corners and centres
+    xy[50] = [-1e9, 1e9]  # far outside: the edge cells
+    j = (xy[:, 0] + 1.5) / 0.25 - 0.5
+    i = (xy[:, 1] - 2.0) / 0.25 - 0.5
+    ref = ndimage.map_coordinates(depth, [i, j], order=1, mode="nearest")
+    assert np.array_equal(rm.at(xy), ref)
+    bad = xy[:3].copy()
+    bad[1, 0] = np.nan  # a point that is not finite: map_coordinates itself answers
+    assert np.array_equal(rm.at(bad), ndimage.map_coordinates(depth, [(bad[:, 1] - 2.0) / 0.25 - 0.5,
+                                                                      (bad[:, 0] + 1.5) / 0.25 - 0.5],
+                                                              order=1, mode="nearest"), equal_nan=True)
+
+
+def test_a_sim_run_imports_no_scipy_fft_or_ndimage():
+    out = _py("import sys\nfrom finplan.recipe import load_recipe\nfrom finplan.planning import plan\n"
+              "from finplan.backends.sim import SimBackend\n"
+              f"r = load_recipe({str(ROOT / 'recipes' / 'sim-seed000-pidff.yaml')!r})\n"
+              "SimBackend().run(plan(r))\n"
+              "print(any(m.startswith(('scipy.fft', 'scipy.ndimage', 'scipy.spatial')) for m in sys.modules))")
+    assert out.split() == ["False"]

@@ -102,8 +102,9 @@ class SimBackend:
     version = __version__
     capabilities = Capabilities(simulate=True)
     #: what a campaign's fork server imports once for the workers it forks (their warm_up() then only loads
-    #: the compiled kernels): the simulation, the removal map's FFT and resampling
-    warm_modules = ("finplan.sim.engine", "scipy.fft", "scipy.ndimage")
+    #: the compiled kernels): the simulation (its removal map needs no scipy module: numpy's FFT, its own
+    #: bilinear resampling; a map large enough for threaded FFTs imports scipy.fft in the run)
+    warm_modules = ("finplan.sim.engine",)
 
     def warm_up(self) -> None:
         """Import the simulation and load its compiled kernels from numba's on-disk cache (about 0.3 s for

@@ -227,12 +227,30 @@ class RemovalMap:
     cell_mm: float
 
     def at(self, xy_mm: FloatArray) -> FloatArray:
-        """Depth [um] at points (m, 2) by bilinear interpolation."""
-        from scipy.ndimage import map_coordinates
-
+        """Depth [um] at points (m, 2) by bilinear interpolation: ``scipy.ndimage.map_coordinates(depth,
+        [i, j], order=1, mode="nearest")``'s values bit for bit (its weights 1 - t and t, its four terms
+        (value x row weight) x column weight summed in its order from 0.0, the edge cells repeated outside),
+        without scipy's import; map_coordinates itself for points that are not finite."""
         j = (xy_mm[:, 0] - self.origin_mm[0]) / self.cell_mm - 0.5
         i = (xy_mm[:, 1] - self.origin_mm[1]) / self.cell_mm - 0.5
-        return map_coordinates(self.depth_um, [i, j], order=1, mode="nearest")
+        if not (np.isfinite(i).all() and np.isfinite(j).all()):
+            from scipy.ndimage import map_coordinates
+
+            return map_coordinates(self.depth_um, [i, j], order=1, mode="nearest")
+        d = np.asarray(self.depth_um, dtype=np.float64)
+        ny, nx = d.shape
+        fi, fj = np.floor(i), np.floor(j)
+        ti, tj = i - fi, j - fj
+        i0 = np.clip(fi, -1, ny).astype(np.int64)
+        j0 = np.clip(fj, -1, nx).astype(np.int64)
+        r0, r1 = np.clip(i0, 0, ny - 1), np.clip(i0 + 1, 0, ny - 1)
+        c0, c1 = np.clip(j0, 0, nx - 1), np.clip(j0 + 1, 0, nx - 1)
+        wi0, wj0 = 1.0 - ti, 1.0 - tj
+        t = 0.0 + (d[r0, c0] * wi0) * wj0
+        t += (d[r0, c1] * wi0) * tj
+        t += (d[r1, c0] * ti) * wj0
+        t += (d[r1, c1] * ti) * tj
+        return t
 
 
 def _map_grid(samples: RemovalSamples, fp: Footprint, cell_mm: float,
@@ -328,20 +346,55 @@ class KernelSpectrum:
 _LAST_SPECTRUM: list = []
 
 
+def next_fast_len_real(n: int) -> int:
+    """The smallest 5-smooth number (2^a 3^b 5^c) at or above ``n``: ``scipy.fft.next_fast_len(n, True)``
+    (pocketfft's good size for a real transform), without scipy's import."""
+    n = max(int(n), 1)
+    best = 1
+    while best < n:
+        best *= 2
+    p5 = 1
+    while p5 < 2 * n:
+        p35 = p5
+        while p35 < 2 * n:
+            p = p35
+            while p < n:
+                p *= 2
+            best = min(best, p)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
+def _fft_module(workers: int) -> Any:
+    """numpy.fft for one thread (pocketfft, as scipy.fft: the same values bit for bit, without scipy's
+    0.3-0.5 s import, tests/test_perf_cmd7.py), scipy.fft where its threads are wanted."""
+    if workers > 1:
+        from scipy import fft as sfft
+
+        return sfft
+    return np.fft
+
+
+def _fft_args(mod: Any, workers: int, overwrite: bool = False) -> dict:
+    if mod is np.fft:
+        return {}
+    return {"workers": workers, **({"overwrite_x": True} if overwrite else {})}
+
+
 def kernel_spectrum(shape: tuple[int, int], k: FloatArray) -> KernelSpectrum:
     """The spectrum of ``k`` for :func:`convolve_spectrum` of maps of ``shape`` (ny, nx).
 
     The last one made is kept (read-only) and given again for the same shape and the same kernel bits."""
-    from scipy import fft as sfft
-
     key = (int(shape[0]), int(shape[1]), k.shape, k.dtype.str, k.tobytes())
     last = _LAST_SPECTRUM[0] if _LAST_SPECTRUM else None
     if last is not None and last[0] == key:
         return last[1]
     sy, sx = shape[0] + k.shape[0] - 1, shape[1] + k.shape[1] - 1
-    fy, fx = sfft.next_fast_len(sy, True), sfft.next_fast_len(sx, True)
+    fy, fx = next_fast_len_real(sy), next_fast_len_real(sx)
     w = _fft_workers(fy * fx)
-    spec = sfft.fft(sfft.rfft(k, fx, axis=1, workers=w), fy, axis=0, overwrite_x=True, workers=w)
+    f = _fft_module(w)
+    spec = f.fft(f.rfft(k, fx, axis=1, **_fft_args(f, w)), fy, axis=0, **_fft_args(f, w, True))
     spec.flags.writeable = False
     ks = KernelSpectrum((int(shape[0]), int(shape[1])), (int(k.shape[0]), int(k.shape[1])), fy, fx, spec)
     _LAST_SPECTRUM[:] = [(key, ks)]
@@ -350,21 +403,20 @@ def kernel_spectrum(shape: tuple[int, int], k: FloatArray) -> KernelSpectrum:
 
 def convolve_spectrum(a: FloatArray, ks: KernelSpectrum) -> FloatArray:
     """:func:`convolve_same` of ``a`` with the kernel whose spectrum is ``ks`` (made for a's shape)."""
-    from scipy import fft as sfft
-
     if tuple(a.shape) != ks.shape:
         raise ValueError(f"convolve_spectrum: a map of shape {a.shape}, the spectrum is for {ks.shape}")
     fy, fx = ks.fy, ks.fx
     w = _fft_workers(fy * fx)  # the 1-D transforms shared among threads: the same values
+    f = _fft_module(w)
     oy, ox = (ks.kshape[0] - 1) // 2, (ks.kshape[1] - 1) // 2
     # rfft2 / irfft2 axis by axis, the way pocketfft does them (rows, then columns; back: columns, then rows,
     # the scale 1 / (fy fx) applied once at the end), without the rows that are zeros on the way in (the
     # padding) or not kept on the way out: the same values as irfft2(rfft2(a) * rfft2(k)) bit for bit
     # (tests/test_perf_sim4.py), about 20 % less work on a narrow map
-    spec = sfft.fft(sfft.rfft(a, fx, axis=1, workers=w), fy, axis=0, overwrite_x=True, workers=w)
+    spec = f.fft(f.rfft(a, fx, axis=1, **_fft_args(f, w)), fy, axis=0, **_fft_args(f, w, True))
     spec *= ks.spec
-    rows = sfft.ifft(spec, axis=0, norm="forward", overwrite_x=True, workers=w)[oy:oy + a.shape[0]]
-    full = sfft.irfft(rows, fx, axis=1, norm="forward", workers=w)
+    rows = f.ifft(spec, axis=0, norm="forward", **_fft_args(f, w, True))[oy:oy + a.shape[0]]
+    full = f.irfft(rows, fx, axis=1, norm="forward", **_fft_args(f, w))
     full *= 1.0 / (fy * fx)
     return np.ascontiguousarray(full[:, ox:ox + a.shape[1]])
 
