@@ -503,7 +503,7 @@ def forkserver_preload(backend: Any = None) -> list[str]:
     return [m for m in dict.fromkeys(mods) if m == "numpy" or m.startswith(("finplan.", "scipy.", "yaml"))]
 
 
-#: the fork server's pid when :func:`start_server_early` started it (None: it did not)
+#: the fork server's pid when :func:`start_server_early` started it (empty: it did not)
 _EARLY_SERVER: list[int] = []
 
 
@@ -547,9 +547,9 @@ def start_server_early(backend: Any, *, executor: str = "local", start_method: s
 
 def stop_server_early() -> None:
     """Stop the fork server :func:`start_server_early` started, at once, whether or not it is still importing
-    and warming up (a command that ends early, refused, must not leave it holding the command's standard
-    output and error open until its warm-up ends); the pool's workers are stopped before.  The next pool
-    starts a new server.  Never raises."""
+    (a command that ends early, refused, must not leave it holding the command's standard output and error
+    open until its imports end); the pool's workers are stopped before.  The next pool starts a new server.
+    Never raises."""
     if not _EARLY_SERVER:
         return
     pid = _EARLY_SERVER.pop()

@@ -95,8 +95,8 @@ def run(recipe: Path = typer.Argument(..., metavar="RECIPE", help="Recipe YAML f
     no_stdout(output, "a campaign folder")
     from ..campaign.executors import server_started_early
 
-    # the pool's fork server imports and warms up on another CPU while the recipe is loaded and checked (and
-    # is stopped when the command ends, so that a refused campaign does not wait for its warm-up)
+    # the pool's fork server imports what runs need on another CPU while the recipe is loaded and checked (and
+    # is stopped when the command ends, so that a refused campaign does not wait for its imports)
     with server_started_early(backend, executor=executor.value, port=port):
         _run(recipe, backend, output, jobs, executor, scheduler, restart, analyze, sets, timeout_s, execute, port,
              no_run_files, rerun, confirm, confirm_worst, max_runs)
