@@ -711,6 +711,19 @@ def _row_bands(n: int, work: int) -> list[tuple[int, int]]:
     return [(0, n // 2), (n // 2, n)]
 
 
+def _scratch_draws(sel, travel, removal, span_um, r_sc, rng):
+    """The abrasive scratches of one pass: scratch_per_mm per mm of width per traversal of the scratching
+    zone, each cut by a grit at a sample of the pass drawn at random (along that sample's travel
+    direction, at a random offset across the patch).  Returns (samples, offsets [um]) or None (no scratch);
+    the draws, in this order, are the only use of ``rng`` in a pass."""
+    ell = float(travel[sel].sum())
+    count = rng.poisson(removal.scratch_per_mm * span_um / 1000.0 * ell / (2.0 * r_sc)) if ell > 0 else 0
+    if not (count and removal.scratch_depth_um > 0):
+        return None
+    pick = rng.choice(sel, size=count, p=travel[sel] / ell)
+    return pick, rng.uniform(-0.5 * span_um, 0.5 * span_um, count)
+
+
 #: :func:`_replay` makes the passes of one band of rows in one compiled call (False: the Python loop, as the
 #: tests compare)
 COMPILED_REPLAY = True
@@ -728,14 +741,12 @@ def _replay_one_call(passes, h, samples, fp, removal, center_mm, rng, scratch, c
     depth = float(removal.scratch_depth_um)
     for k, sel in enumerate(passes):
         plo[k + 1] = plo[k] + len(sel)
-        ell = float(travel[sel].sum())
-        count = rng.poisson(removal.scratch_per_mm * span_um / 1000.0 * ell / (2.0 * r_sc)) if ell > 0 else 0
-        if count and depth > 0:
-            picks.append(rng.choice(sel, size=count, p=travel[sel] / ell))
-            offs.append(rng.uniform(-0.5 * span_um, 0.5 * span_um, count))
-            slo[k + 1] = slo[k] + count
-        else:
-            slo[k + 1] = slo[k]
+        drawn = _scratch_draws(sel, travel, removal, span_um, r_sc, rng)
+        slo[k + 1] = slo[k]
+        if drawn is not None:
+            picks.append(drawn[0])
+            offs.append(drawn[1])
+            slo[k + 1] += len(drawn[0])
     sel_all = np.concatenate(passes)
     xy = samples.xy_mm[sel_all]
     pick = np.concatenate(picks) if picks else np.zeros(0, dtype=np.int64)
@@ -785,13 +796,9 @@ def _replay(passes, h, samples, fp, removal, center_mm, rng, reference, bands, s
             _pass_kernel(*args, lut, inv_dp, gx, gy, slope, TOL.level_floor_rel, lo, hi, FAST_ROWS)
             for fut in futures:
                 fut.result()
-        # abrasive scratches of this pass: scratch_per_mm per mm of width per traversal of the scratching zone,
-        # each cut by a grit at a sample of the pass drawn at random, along that sample's travel direction
-        ell = float(travel[sel].sum())
-        count = rng.poisson(removal.scratch_per_mm * span_um / 1000.0 * ell / (2.0 * r_sc)) if ell > 0 else 0
-        if count and removal.scratch_depth_um > 0:
-            pick = rng.choice(sel, size=count, p=travel[sel] / ell)
-            offsets = rng.uniform(-0.5 * span_um, 0.5 * span_um, count)
+        drawn = _scratch_draws(sel, travel, removal, span_um, r_sc, rng)
+        if drawn is not None:
+            pick, offsets = drawn
             gx = (samples.xy_mm[pick, 0] - center_mm[0]) * 1000.0
             gy = (samples.xy_mm[pick, 1] - center_mm[1]) * 1000.0
             _scratch_kernel(h, gx, gy, samples.force_n[pick].copy(), samples.dir_xy[pick, 0].copy(),
