@@ -153,6 +153,9 @@ HAVE_NUMBA = False
 try:
     from numba import njit as _njit
 
+    from .jitload import lean_cache_loads
+
+    lean_cache_loads()
     _format_values = _njit(cache=True, nogil=True)(_format_values)
     _join = _njit(cache=True, nogil=True)(_join)
     HAVE_NUMBA = True

@@ -57,6 +57,10 @@ try:  # pragma: no branch
     from numba.core import cgutils as _cgutils
     from numba.extending import intrinsic as _intrinsic
 
+    from ..jitload import lean_cache_loads
+
+    lean_cache_loads()
+
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - optional dependency (finplan[sim])
     pass

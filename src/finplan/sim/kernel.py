@@ -1269,6 +1269,9 @@ HAVE_NUMBA = False
 try:  # pragma: no branch
     import numba as _nb
 
+    from ..jitload import lean_cache_loads
+
+    lean_cache_loads()
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - optional dependency (finplan[sim])
     _nb = None

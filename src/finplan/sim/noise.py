@@ -21,6 +21,9 @@ HAVE_NUMBA = False
 try:  # pragma: no branch
     from numba import njit as _njit
 
+    from ..jitload import lean_cache_loads
+
+    lean_cache_loads()
     _fill_c = _njit(cache=True, nogil=True)(_fill)
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - optional dependency (finplan[sim])

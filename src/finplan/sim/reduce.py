@@ -305,6 +305,9 @@ HAVE_NUMBA = False
 try:  # pragma: no branch
     import numba as _nb
 
+    from ..jitload import lean_cache_loads
+
+    lean_cache_loads()
     _exact = dict(cache=True, nogil=True, error_model="numpy")  # no fastmath: numpy's operations, in order
     pw_leaf = _nb.njit(**_exact, inline="always")(pw_leaf)  # not recursive: safe to call from another module
     _pw = _nb.njit(**_exact)(_pw)

@@ -206,6 +206,9 @@ def _splat_fn():
         try:
             from numba import njit
 
+            from ..jitload import lean_cache_loads
+
+            lean_cache_loads()
             _splat_jit.append(njit(cache=True, nogil=True, error_model="numpy")(_splat_py))
         except ImportError:  # pragma: no cover
             _splat_jit.append(_splat_py)

@@ -203,6 +203,9 @@ def _contact_level_lut(pn, hc_tab, p_tab, slope, lut, inv_dp, mean_h, k_pad):
 try:
     from numba import njit as _njit0
 
+    from ..jitload import lean_cache_loads
+
+    lean_cache_loads()
     _contact_level = _njit0(cache=True, nogil=True, error_model="numpy", inline="always")(_contact_level)
     _contact_level_lut = _njit0(cache=True, nogil=True, error_model="numpy", inline="always")(_contact_level_lut)
     _lut_merge = _njit0(cache=True, nogil=True, error_model="numpy")(_lut_merge)

@@ -237,6 +237,9 @@ HAVE_NUMBA = False
 try:
     from numba import njit as _njit
 
+    from ..jitload import lean_cache_loads
+
+    lean_cache_loads()
     _digits = _njit(cache=True, nogil=True, inline="always")(_digits)
     _format_rows = _njit(cache=True, nogil=True)(_format_rows)
     HAVE_NUMBA = True
