@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -115,3 +116,77 @@ def test_install_is_idempotent_and_keeps_numbas_load():
     assert jitload.lean_cache_loads()
     assert caching.Cache.load_overload is first
     assert first.__wrapped__ is jitload._STATE["original"]
+
+
+from finplan.sim.roughness import _contact_level  # noqa: E402 - compiled where numba is installed
+
+
+def _scratch_every_cell(h, gx, gy, gf, ux, uy, offsets, depth_ref, p_ref, expo, width_um, res_um, code, sigma,
+                        radius, hc_tab, p_tab, mean_h, k_pad, pcut_frac, slope):
+    """The scratch kernel as it was before the groove's band: every cell of every row tested (the reference)."""
+    ny, nx = h.shape
+    half = 0.5 * width_um
+    cxc = 0.5 * (nx - 1)
+    cyc = 0.5 * (ny - 1)
+    inv2s2 = 1.0 / (2.0 * sigma * sigma) / 1e6
+    g_norm = 1.0 / (2.0 * math.pi * sigma * sigma)
+    f_norm = 1.0 / (math.pi * radius * radius)
+    r2max = radius * radius * 1e6
+    peak = g_norm if code == 0 else f_norm
+    for q in range(offsets.shape[0]):
+        pcut = pcut_frac * gf[q] * peak
+        for i in range(ny):
+            py = (i - cyc) * res_um
+            for j in range(nx):
+                px = (j - cxc) * res_um
+                du = -px * uy[q] + py * ux[q] - offsets[q]
+                if not (-half < du < half):
+                    continue
+                dx = px - gx[q]
+                dy = py - gy[q]
+                r2 = dx * dx + dy * dy
+                if r2 > r2max:
+                    continue
+                pn = gf[q] * (g_norm * math.exp(-r2 * inv2s2) if code == 0 else f_norm)
+                if pn <= pcut:
+                    continue
+                hc = _contact_level(pn, hc_tab, p_tab, slope, mean_h, k_pad)
+                d = depth_ref * (pn / p_ref) ** expo
+                top = h[i, j] if h[i, j] > hc else hc
+                bottom = top - d * (1.0 - (du / half) ** 2)
+                if h[i, j] > bottom:
+                    h[i, j] = bottom
+    return h
+
+
+@pytest.mark.parametrize("code", [0, 1])
+def test_scratch_band_cuts_the_cells_every_cell_test_cuts(code):
+    import numpy as np
+
+    from finplan.sim import roughness as R
+
+    rng = np.random.default_rng(7 + code)
+    n, res_um = 41, 20.0
+    h0 = rng.normal(0.0, 1.0, (n, n))
+    hc_tab, p_tab = R._bearing_table(h0, 50.0)
+    slope = R.level_slopes(hc_tab, p_tab)
+    k = 64
+    ang = np.r_[rng.uniform(0, 2 * math.pi, k - 10), 0.0, math.pi / 2, math.pi, 1.5 * math.pi, 1e-12, 3e-8,
+                math.pi / 2 + 1e-13, math.pi / 4, -math.pi / 4, 2.0]
+    ux, uy = np.cos(ang), np.sin(ang)
+    ux[-1], uy[-1] = 0.6, -0.8
+    span = n * res_um
+    offsets = np.r_[rng.uniform(-0.8 * span, 0.8 * span, k - 2), 0.75 * span, -0.75 * span]
+    gx, gy = rng.uniform(-300, 300, k), rng.uniform(-300, 300, k)
+    gf = rng.uniform(0.5, 3.0, k)
+    args = (gx, gy, gf, ux, uy, offsets, 2.0, 5.0, 1.5, 35.0, res_um, code, 0.4, 1.0, hc_tab, p_tab,
+            float(h0.mean()), 50.0, 0.1, slope)
+    kern = R._scratch_kernel
+    want = _scratch_every_cell(h0.copy(), *args)
+    assert not np.array_equal(want, h0)  # the grooves cut
+    assert np.array_equal(getattr(kern, "py_func", kern)(h0.copy(), *args), want)
+    if hasattr(kern, "py_func"):  # compiled, against the reference compiled the same way (numba's exp and pow)
+        import numba
+
+        ref = numba.njit(error_model="numpy")(_scratch_every_cell)
+        assert np.array_equal(kern(h0.copy(), *args), ref(h0.copy(), *args))

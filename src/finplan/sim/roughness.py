@@ -414,6 +414,11 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
     return h
 
 
+#: cells beyond each end of a groove's band on a row that :func:`_scratch_kernel` still tests (the rounding of
+#: the band's ends is below 1e-4 cell)
+SCRATCH_MARGIN_CELLS = 2.0
+
+
 def _scratch_kernel(h, gx, gy, gf, ux, uy, offsets, depth_ref, p_ref, expo, width_um, res_um, code, sigma, radius,
                     hc_tab, p_tab, mean_h, k_pad, pcut_frac, slope):
     """Plough parabolic grooves into the patch (centred on (0, 0) of the groove coordinates).
@@ -434,9 +439,29 @@ def _scratch_kernel(h, gx, gy, gf, ux, uy, offsets, depth_ref, p_ref, expo, widt
     peak = g_norm if code == 0 else f_norm
     for q in range(offsets.shape[0]):
         pcut = pcut_frac * gf[q] * peak
+        # du falls along a row by uy res_um a cell: the cells with |du| < half lie between the two j where it
+        # is -half and half; the others are not looked at (SCRATCH_MARGIN_CELLS more on each side, the exact
+        # test below deciding each cell: the same cells cut as when every cell is tested)
+        su = uy[q] * res_um
+        band = 1e-6 < abs(su) < math.inf  # a groove (nearly) along the rows: every cell tested
         for i in range(ny):
             py = (i - cyc) * res_um
-            for j in range(nx):
+            j_lo = 0
+            j_hi = nx - 1
+            if band:
+                c0 = (py * ux[q] - offsets[q]) / su + cxc   # j where du = 0
+                w = half / abs(su)
+                a = c0 - w - SCRATCH_MARGIN_CELLS
+                b = c0 + w + SCRATCH_MARGIN_CELLS
+                if not (a <= nx and b >= -1.0):  # the band misses the row (NaN: every cell tested)
+                    if a == a and b == b:
+                        continue
+                else:
+                    if a > 0.0:
+                        j_lo = int(a)
+                    if b < nx - 1:
+                        j_hi = int(b) + 1
+            for j in range(j_lo, j_hi + 1):
                 px = (j - cxc) * res_um
                 du = -px * uy[q] + py * ux[q] - offsets[q]
                 if not (-half < du < half):
