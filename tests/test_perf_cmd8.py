@@ -190,3 +190,41 @@ def test_scratch_band_cuts_the_cells_every_cell_test_cuts(code):
 
         ref = numba.njit(error_model="numpy")(_scratch_every_cell)
         assert np.array_equal(kern(h0.copy(), *args), ref(h0.copy(), *args))
+
+
+def test_removal_map_workspace_gives_the_same_map_again_and_from_two_threads(monkeypatch):
+    """The removal map's FFTs into a kept workspace (numpy.fft's out=): the same bits as the transforms that
+    make their own arrays, on the next map of the same shape, and from two threads at once."""
+    import threading
+
+    import numpy as np
+
+    from finplan.sim import removal as RM
+
+    rng = np.random.default_rng(3)
+    k = np.exp(-np.add.outer(np.arange(-6, 7) ** 2, np.arange(-6, 7) ** 2) / 18.0)
+    maps = [rng.uniform(0, 1, (21, 700)) for _ in range(4)]
+    ks = RM.kernel_spectrum(maps[0].shape, k)
+    monkeypatch.setattr(RM, "_NUMPY_FFT_OUT", False)
+    want = [RM.convolve_spectrum(m, ks) for m in maps]
+    assert np.array_equal(want[0], RM.convolve_same_2d(maps[0], k))  # scipy's rfft2 / irfft2: the same bits
+    monkeypatch.setattr(RM, "_NUMPY_FFT_OUT", RM._numpy_fft_out())
+    for _ in range(2):  # the second round takes the workspace the first left
+        assert all(np.array_equal(RM.convolve_spectrum(m, ks), w) for m, w in zip(maps, want))
+    got: dict[int, list] = {}
+
+    def work(i: int) -> None:
+        got[i] = [RM.convolve_spectrum(m, ks) for m in maps for _ in range(5)]
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i in range(2):
+        assert all(np.array_equal(g, want[j // 5]) for j, g in enumerate(got[i]))
+    # a map too large for the kept workspace is made the same and not kept
+    monkeypatch.setattr(RM, "FFT_KEEP_BYTES", 0)
+    RM._FFT_SPARE.clear()
+    assert np.array_equal(RM.convolve_spectrum(maps[1], ks), want[1])
+    assert not RM._FFT_SPARE

@@ -10,7 +10,9 @@ spindle's surface speed pi d n / 60 when the tool rotates.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -406,22 +408,83 @@ def kernel_spectrum(shape: tuple[int, int], k: FloatArray) -> KernelSpectrum:
 
 def convolve_spectrum(a: FloatArray, ks: KernelSpectrum) -> FloatArray:
     """:func:`convolve_same` of ``a`` with the kernel whose spectrum is ``ks`` (made for a's shape)."""
+    with _convolved(a, ks) as full:
+        return np.ascontiguousarray(full)
+
+
+#: the largest FFT workspace (bytes) kept between two convolutions: a run's, a campaign worker's or a
+#: benchmark's next map of the same shape then reuses pages already made present (on this machine a fresh
+#: page's first touch costs 2-9 us: 3,000-6,000 of them for the 300 s pass's map, 10-20 ms)
+FFT_KEEP_BYTES = 64 * 1024 * 1024
+
+_FFT_SPARE: list = []  # [(shape key, (rows, spec, full))]: one spare workspace, taken under the lock
+_FFT_LOCK = threading.Lock()
+
+
+def _workspace(key: tuple[int, int, int, int], sizes: tuple[tuple, tuple, tuple]) -> tuple[np.ndarray, ...]:
+    with _FFT_LOCK:
+        if _FFT_SPARE and _FFT_SPARE[0][0] == key:
+            return _FFT_SPARE.pop()[1]
+    return (np.empty(sizes[0], complex), np.empty(sizes[1], complex), np.empty(sizes[2]))
+
+
+def _give_back(key: tuple[int, int, int, int], bufs: tuple[np.ndarray, ...]) -> None:
+    if sum(b.nbytes for b in bufs) <= FFT_KEEP_BYTES:
+        with _FFT_LOCK:
+            _FFT_SPARE[:] = [(key, bufs)]
+
+
+@contextlib.contextmanager
+def _convolved(a: FloatArray, ks: KernelSpectrum) -> Any:
+    """The convolution of ``a`` with the kernel of ``ks``, cut to a's shape: a view into a workspace that
+    is valid inside the block only (:func:`convolve_spectrum` copies it out)."""
     if tuple(a.shape) != ks.shape:
         raise ValueError(f"convolve_spectrum: a map of shape {a.shape}, the spectrum is for {ks.shape}")
     fy, fx = ks.fy, ks.fx
     w = _fft_workers(fy * fx)  # the 1-D transforms shared among threads: the same values
     f = _fft_module(w)
     oy, ox = (ks.kshape[0] - 1) // 2, (ks.kshape[1] - 1) // 2
+    ny, nx = a.shape
     # rfft2 / irfft2 axis by axis, the way pocketfft does them (rows, then columns; back: columns, then rows,
     # the scale 1 / (fy fx) applied once at the end), without the rows that are zeros on the way in (the
     # padding) or not kept on the way out: the same values as irfft2(rfft2(a) * rfft2(k)) bit for bit
     # (tests/test_perf_sim4.py), about 20 % less work on a narrow map
-    spec = f.fft(f.rfft(a, fx, axis=1, **_fft_args(f, w)), fy, axis=0, **_fft_args(f, w, True))
-    spec *= ks.spec
-    rows = f.ifft(spec, axis=0, norm="forward", **_fft_args(f, w, True))[oy:oy + a.shape[0]]
-    full = f.irfft(rows, fx, axis=1, norm="forward", **_fft_args(f, w))
-    full *= 1.0 / (fy * fx)
-    return np.ascontiguousarray(full[:, ox:ox + a.shape[1]])
+    if f is not np.fft or not _NUMPY_FFT_OUT:
+        spec = f.fft(f.rfft(a, fx, axis=1, **_fft_args(f, w)), fy, axis=0, **_fft_args(f, w, True))
+        spec *= ks.spec
+        rows = f.ifft(spec, axis=0, norm="forward", **_fft_args(f, w, True))[oy:oy + ny]
+        full = f.irfft(rows, fx, axis=1, norm="forward", **_fft_args(f, w))
+        full *= 1.0 / (fy * fx)
+        yield full[:, ox:ox + nx]
+        return
+    # numpy.fft into a workspace (its out=: the same values), kept for the next map of this shape
+    key = (ny, nx, fy, fx)
+    fxh = fx // 2 + 1
+    bufs = _workspace(key, ((ny, fxh), (fy, fxh), (ny, fx)))
+    b_rows, b_spec, b_full = bufs
+    np.fft.rfft(a, fx, axis=1, out=b_rows)
+    np.fft.fft(b_rows, fy, axis=0, out=b_spec)
+    b_spec *= ks.spec
+    np.fft.ifft(b_spec, axis=0, norm="forward", out=b_spec)
+    np.fft.irfft(b_spec[oy:oy + ny], fx, axis=1, norm="forward", out=b_full)
+    b_full *= 1.0 / (fy * fx)
+    try:
+        yield b_full[:, ox:ox + nx]
+    finally:
+        _give_back(key, bufs)
+
+
+def _numpy_fft_out() -> bool:
+    """Whether numpy.fft's functions take ``out=`` (numpy 2.0 and later)."""
+    import inspect
+
+    try:
+        return "out" in inspect.signature(np.fft.irfft).parameters
+    except (TypeError, ValueError):  # pragma: no cover
+        return False
+
+
+_NUMPY_FFT_OUT = _numpy_fft_out()
 
 
 def convolve_same_2d(a: FloatArray, k: FloatArray) -> FloatArray:
@@ -472,9 +535,10 @@ def removal_map_on(plan: MapPlan, samples: RemovalSamples, preston_mm2_n: float)
     """:func:`removal_map` on a grid made beforehand (:func:`map_plan` of the same samples' points)."""
     lo, cell = plan.origin_mm, plan.cell_mm
     load = dwell_load(samples, preston_mm2_n, lo, cell, plan.shape)
-    depth = convolve_spectrum(load, plan.kernel)
-    np.maximum(depth, 0.0, out=depth)  # the FFT's round-off around zero; removal is never negative
-    return RemovalMap(depth * 1000.0, (float(lo[0]), float(lo[1])), cell)
+    with _convolved(load, plan.kernel) as depth:
+        um = np.maximum(depth, 0.0)  # the FFT's round-off around zero; removal is never negative
+    um *= 1000.0
+    return RemovalMap(um, (float(lo[0]), float(lo[1])), cell)
 
 
 def removal_map_steps(samples: RemovalSamples, fp: Footprint, preston_mm2_n: float, cell_mm: float,
