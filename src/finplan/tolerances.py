@@ -57,6 +57,9 @@ class Tolerances:
     level_floor_rel : the roughness pass lowers a row's lowest contact level (at the row's peak
         pressure) by this fraction (of 1 + its magnitude [um]) before skipping the cells at or below it,
         so that rounding never skips a cell the exact test would cut [-].
+    groove_row_um : a groove whose depth coordinate changes by less than this from one cell of a row to
+        the next runs along the rows: the scratch kernel tests every cell of a row for it instead of its
+        band (far above the rounding of the band's ends, which the band's two-cell margin covers) [um].
     round_slack : a computed count (pieces, passes, decimal digits, tenths of mm/min) within this
         of an integer is that integer before ceil / floor: ``ceil(x - round_slack)`` [-].
     turn_cos : a chord cosine within this of cos(limit) is decided by the arc cosine itself
@@ -122,6 +125,7 @@ class Tolerances:
     measure_rel: float = 1e-4
     round_slack: float = 1e-9
     level_floor_rel: float = 1e-9
+    groove_row_um: float = 1e-6
     turn_cos: float = 1e-6
     newton_param: float = 1e-13
     seed_tie_rel: float = 1e-9

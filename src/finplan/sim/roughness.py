@@ -417,6 +417,8 @@ def _pass_kernel(h, xs, ys, fs, vs, dts, kp, k_pad, code, sigma, radius, cx0, cy
 #: cells beyond each end of a groove's band on a row that :func:`_scratch_kernel` still tests (the rounding of
 #: the band's ends is below 1e-4 cell)
 SCRATCH_MARGIN_CELLS = 2.0
+#: TOL.groove_row_um as the compiled scratch kernel reads it (a constant)
+GROOVE_ROW_UM = TOL.groove_row_um
 
 
 def _scratch_kernel(h, gx, gy, gf, ux, uy, offsets, depth_ref, p_ref, expo, width_um, res_um, code, sigma, radius,
@@ -443,7 +445,7 @@ def _scratch_kernel(h, gx, gy, gf, ux, uy, offsets, depth_ref, p_ref, expo, widt
         # is -half and half; the others are not looked at (SCRATCH_MARGIN_CELLS more on each side, the exact
         # test below deciding each cell: the same cells cut as when every cell is tested)
         su = uy[q] * res_um
-        band = 1e-6 < abs(su) < math.inf  # a groove (nearly) along the rows: every cell tested
+        band = GROOVE_ROW_UM < abs(su) < math.inf  # a groove (nearly) along the rows: every cell tested
         for i in range(ny):
             py = (i - cyc) * res_um
             j_lo = 0
