@@ -41,10 +41,12 @@ print(json.dumps({"trace": h.hexdigest(), "summary": summary, "lean": jitload.le
 """
 
 
-def _run(code: str, *args: str, lean: str | None = None) -> dict:
+def _run(code: str, *args: str, lean: str | None = None, cache_dir: "Path | None" = None) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "FINPLAN_JIT_LEAN_LOAD"}
     if lean is not None:
         env["FINPLAN_JIT_LEAN_LOAD"] = lean
+    if cache_dir is not None:  # numba's cache there instead of beside the modules
+        env["NUMBA_CACHE_DIR"] = str(cache_dir)
     out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600,
                          env=env, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -64,24 +66,26 @@ def test_lean_load_gives_numbas_results_without_its_registries(recipe):
     assert full["registries"]
 
 
-def test_a_compilation_after_lean_loads_is_complete():
+def test_a_compilation_after_lean_loads_is_complete(tmp_path):
     code = r"""
 import json, sys
 import numpy as np
 import numba
 from finplan.sim import reduce as R
 x = np.arange(1.0, 1001.0)
-got = float(R.tail_mean(x, 800))          # a finplan kernel, loaded from the cache
-assert "numba.np.arraymath" not in sys.modules
+got = float(R.tail_mean(x, 800))          # a finplan kernel, loaded from the cache (compiled when it is cold)
+lean = "numba.np.arraymath" not in sys.modules
 
 @numba.njit
 def fresh(a):                             # needs numba's array-math registry: compiled now
     return np.sum(np.sort(a)[::-1][:3])
 
-print(json.dumps({"tail": got, "fresh": float(fresh(x))}))
+print(json.dumps({"tail": got, "fresh": float(fresh(x)), "lean": lean}))
 """
-    _run(code)  # warm the cache
-    out = _run(code)
+    cold = _run(code, cache_dir=tmp_path)  # an empty cache: compiled, with numba's refresh
+    out = _run(code, cache_dir=tmp_path)   # then loaded from it
+    assert not cold["lean"] and cold["tail"] == out["tail"]
+    assert out["lean"]  # the kernel came from the cache without the registries
     assert out["tail"] == pytest.approx(900.5)
     assert out["fresh"] == 1000.0 + 999.0 + 998.0
 
