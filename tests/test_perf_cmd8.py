@@ -227,6 +227,12 @@ def test_removal_map_workspace_gives_the_same_map_again_and_from_two_threads(mon
         t.join()
     for i in range(2):
         assert all(np.array_equal(g, want[j // 5]) for j, g in enumerate(got[i]))
+    # a float32 map takes numpy's own arrays, as before (single precision throughout)
+    m32 = maps[2].astype(np.float32)
+    got32 = RM.convolve_spectrum(m32, ks)
+    monkeypatch.setattr(RM, "_NUMPY_FFT_OUT", False)
+    assert np.array_equal(got32, RM.convolve_spectrum(m32, ks))
+    monkeypatch.setattr(RM, "_NUMPY_FFT_OUT", RM._numpy_fft_out())
     # a map too large for the kept workspace is made the same and not kept
     monkeypatch.setattr(RM, "FFT_KEEP_BYTES", 0)
     RM._FFT_SPARE.clear()

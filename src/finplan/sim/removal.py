@@ -449,7 +449,7 @@ def _convolved(a: FloatArray, ks: KernelSpectrum) -> Any:
     # the scale 1 / (fy fx) applied once at the end), without the rows that are zeros on the way in (the
     # padding) or not kept on the way out: the same values as irfft2(rfft2(a) * rfft2(k)) bit for bit
     # (tests/test_perf_sim4.py), about 20 % less work on a narrow map
-    if f is not np.fft or not _NUMPY_FFT_OUT:
+    if f is not np.fft or not _NUMPY_FFT_OUT or a.dtype != np.float64 or ks.spec.dtype != np.complex128:
         spec = f.fft(f.rfft(a, fx, axis=1, **_fft_args(f, w)), fy, axis=0, **_fft_args(f, w, True))
         spec *= ks.spec
         rows = f.ifft(spec, axis=0, norm="forward", **_fft_args(f, w, True))[oy:oy + ny]
