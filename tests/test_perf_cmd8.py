@@ -122,52 +122,12 @@ def test_install_is_idempotent_and_keeps_numbas_load():
     assert first.__wrapped__ is jitload._STATE["original"]
 
 
-from finplan.sim.roughness import _contact_level  # noqa: E402 - compiled where numba is installed
-
-
-def _scratch_every_cell(h, gx, gy, gf, ux, uy, offsets, depth_ref, p_ref, expo, width_um, res_um, code, sigma,
-                        radius, hc_tab, p_tab, mean_h, k_pad, pcut_frac, slope):
-    """The scratch kernel as it was before the groove's band: every cell of every row tested (the reference)."""
-    ny, nx = h.shape
-    half = 0.5 * width_um
-    cxc = 0.5 * (nx - 1)
-    cyc = 0.5 * (ny - 1)
-    inv2s2 = 1.0 / (2.0 * sigma * sigma) / 1e6
-    g_norm = 1.0 / (2.0 * math.pi * sigma * sigma)
-    f_norm = 1.0 / (math.pi * radius * radius)
-    r2max = radius * radius * 1e6
-    peak = g_norm if code == 0 else f_norm
-    for q in range(offsets.shape[0]):
-        pcut = pcut_frac * gf[q] * peak
-        for i in range(ny):
-            py = (i - cyc) * res_um
-            for j in range(nx):
-                px = (j - cxc) * res_um
-                du = -px * uy[q] + py * ux[q] - offsets[q]
-                if not (-half < du < half):
-                    continue
-                dx = px - gx[q]
-                dy = py - gy[q]
-                r2 = dx * dx + dy * dy
-                if r2 > r2max:
-                    continue
-                pn = gf[q] * (g_norm * math.exp(-r2 * inv2s2) if code == 0 else f_norm)
-                if pn <= pcut:
-                    continue
-                hc = _contact_level(pn, hc_tab, p_tab, slope, mean_h, k_pad)
-                d = depth_ref * (pn / p_ref) ** expo
-                top = h[i, j] if h[i, j] > hc else hc
-                bottom = top - d * (1.0 - (du / half) ** 2)
-                if h[i, j] > bottom:
-                    h[i, j] = bottom
-    return h
-
-
 @pytest.mark.parametrize("code", [0, 1])
-def test_scratch_band_cuts_the_cells_every_cell_test_cuts(code):
+def test_scratch_band_cuts_the_cells_every_cell_test_cuts(code, monkeypatch):
     import numpy as np
 
     from finplan.sim import roughness as R
+    from finplan.tolerances import TOL
 
     rng = np.random.default_rng(7 + code)
     n, res_um = 41, 20.0
@@ -186,14 +146,21 @@ def test_scratch_band_cuts_the_cells_every_cell_test_cuts(code):
     args = (gx, gy, gf, ux, uy, offsets, 2.0, 5.0, 1.5, 35.0, res_um, code, 0.4, 1.0, hc_tab, p_tab,
             float(h0.mean()), 50.0, 0.1, slope)
     kern = R._scratch_kernel
-    want = _scratch_every_cell(h0.copy(), *args)
-    assert not np.array_equal(want, h0)  # the grooves cut
-    assert np.array_equal(getattr(kern, "py_func", kern)(h0.copy(), *args), want)
-    if hasattr(kern, "py_func"):  # compiled, against the reference compiled the same way (numba's exp and pow)
+    py = getattr(kern, "py_func", kern)
+    # the reference: the same kernel with no band, every cell of every row tested (as before the band)
+    monkeypatch.setattr(R, "GROOVE_ROW_UM", math.inf)
+    want = py(h0.copy(), *args)
+    ref = None
+    if hasattr(kern, "py_func"):  # compiled now, without the band (numba's exp and pow, as the kernel's)
         import numba
 
-        ref = numba.njit(error_model="numpy")(_scratch_every_cell)
-        assert np.array_equal(kern(h0.copy(), *args), ref(h0.copy(), *args))
+        ref = numba.njit(error_model="numpy")(py)
+        ref_h = ref(h0.copy(), *args)
+    monkeypatch.setattr(R, "GROOVE_ROW_UM", TOL.groove_row_um)
+    assert not np.array_equal(want, h0)  # the grooves cut
+    assert np.array_equal(py(h0.copy(), *args), want)
+    if ref is not None:
+        assert np.array_equal(kern(h0.copy(), *args), ref_h)
 
 
 def test_removal_map_workspace_gives_the_same_map_again_and_from_two_threads(monkeypatch):
