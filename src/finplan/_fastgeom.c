@@ -41,6 +41,9 @@
  *                       (scipy NdBSpline's arithmetic).
  *   nearest_2d          the nearest of a plane chart's seed points to each chart point where it is certain to be
  *                       cKDTree's answer (ties left to it); reference: scipy's cKDTree.query.
+ *   nurbs_rational, unit_normals
+ *                       a NURBS surface's points and partials from the homogeneous ones, and its unit normals;
+ *                       reference: nurbs.NurbsSurface.derivatives and .evaluate (numpy.cross, linalg.norm).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -2103,6 +2106,114 @@ done:
     return result;
 }
 
+/* --- a NURBS surface's points, partials and unit normals ----------------------------------------------- */
+
+/* nurbs_rational(h, hu, hv, du, dv, s, su, sv) -> 0, or 1 where a value is not finite
+ * The homogeneous value and partials h, hu, hv (n, 4) of bspline3 divided through: s = h[:3] / w,
+ * su = (hu[:3] - hu[3] s) / w * du, sv likewise with dv, into s, su, sv (n, 3): NurbsSurface.derivatives'
+ * numpy arithmetic, element for element.  1 where any result is NaN or infinite (the caller's numpy path then
+ * names the point). */
+static PyObject *nurbs_rational(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer hb, hub, hvb, sb, sub, svb;
+    double du, dv;
+    if (!PyArg_ParseTuple(args, "y*y*y*ddw*w*w*", &hb, &hub, &hvb, &du, &dv, &sb, &sub, &svb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = hb.len / 32;
+    if (hb.len != n * 32 || check_buf("nurbs_rational", "hu", &hub, n * 4, 8)
+        || check_buf("nurbs_rational", "hv", &hvb, n * 4, 8) || check_buf("nurbs_rational", "s", &sb, n * 3, 8)
+        || check_buf("nurbs_rational", "su", &sub, n * 3, 8) || check_buf("nurbs_rational", "sv", &svb, n * 3, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "nurbs_rational: h must be (n, 4) float64");
+        goto done;
+    }
+    {
+        const double *h = (const double *)hb.buf, *hu = (const double *)hub.buf, *hv = (const double *)hvb.buf;
+        double *s = (double *)sb.buf, *su = (double *)sub.buf, *sv = (double *)svb.buf;
+        int bad = 0;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = 0; r < n; r++) {
+            const double w = h[4 * r + 3], wu = hu[4 * r + 3], wv = hv[4 * r + 3];
+            for (int c = 0; c < 3; c++) {
+                const double sc = h[4 * r + c] / w;
+                const double a = (hu[4 * r + c] - wu * sc) / w * du;
+                const double b = (hv[4 * r + c] - wv * sc) / w * dv;
+                s[3 * r + c] = sc;
+                su[3 * r + c] = a;
+                sv[3 * r + c] = b;
+                bad |= !(isfinite(sc) && isfinite(a) && isfinite(b));
+            }
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromLong(bad);
+    }
+done:
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&hub);
+    PyBuffer_Release(&hvb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&sub);
+    PyBuffer_Release(&svb);
+    return result;
+}
+
+/* unit_normals(pts, su, sv, normal_rel, angle_rad, sign, out, bad) -> the number of bad rows
+ * NurbsSurface.evaluate's normals, element for element: m = S_u x S_v (numpy.cross), |m| and |p| as
+ * numpy.linalg.norm (sqrt((x^2 + y^2) + z^2)); a row is bad where |m| < normal_rel (1 + |p|)^2, or where
+ * nurbs._parallel holds (not |m| > angle_rad sqrt(|S_u|^2 |S_v|^2), or not |m| > 0); the others take
+ * out = (sign m) / |m|.  bad (n,) uint8 marks the bad rows (their out rows are left alone: the caller nudges
+ * them with numpy). */
+static PyObject *unit_normals(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer pb, sub, svb, ob, bb;
+    double normal_rel, angle_rad, sign;
+    if (!PyArg_ParseTuple(args, "y*y*y*dddw*w*", &pb, &sub, &svb, &normal_rel, &angle_rad, &sign, &ob, &bb))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = pb.len / 24;
+    if (pb.len != n * 24 || check_buf("unit_normals", "su", &sub, n * 3, 8)
+        || check_buf("unit_normals", "sv", &svb, n * 3, 8) || check_buf("unit_normals", "out", &ob, n * 3, 8)
+        || check_buf("unit_normals", "bad", &bb, n, 1)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "unit_normals: pts must be (n, 3) float64");
+        goto done;
+    }
+    {
+        const double *p = (const double *)pb.buf, *a = (const double *)sub.buf, *b = (const double *)svb.buf;
+        double *out = (double *)ob.buf;
+        unsigned char *badv = (unsigned char *)bb.buf;
+        Py_ssize_t nbad = 0;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = 0; r < n; r++) {
+            const double *x = a + 3 * r, *y = b + 3 * r, *q = p + 3 * r;
+            const double m0 = x[1] * y[2] - x[2] * y[1];
+            const double m1 = x[2] * y[0] - x[0] * y[2];
+            const double m2 = x[0] * y[1] - x[1] * y[0];
+            const double norm = sqrt((m0 * m0 + m1 * m1) + m2 * m2);
+            const double pn = 1.0 + sqrt((q[0] * q[0] + q[1] * q[1]) + q[2] * q[2]);
+            const double a2 = (x[0] * x[0] + x[1] * x[1]) + x[2] * x[2];
+            const double b2 = (y[0] * y[0] + y[1] * y[1]) + y[2] * y[2];
+            const int bad = (norm < normal_rel * (pn * pn)) || !(norm > angle_rad * sqrt(a2 * b2)) || !(norm > 0.0);
+            badv[r] = (unsigned char)bad;
+            if (bad) {
+                nbad++;
+                continue;
+            }
+            out[3 * r] = sign * m0 / norm;
+            out[3 * r + 1] = sign * m1 / norm;
+            out[3 * r + 2] = sign * m2 / norm;
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromSsize_t(nbad);
+    }
+done:
+    PyBuffer_Release(&pb);
+    PyBuffer_Release(&sub);
+    PyBuffer_Release(&svb);
+    PyBuffer_Release(&ob);
+    PyBuffer_Release(&bb);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
@@ -2132,6 +2243,9 @@ static PyMethodDef methods[] = {
      "axis_cast(tab, cell_start, cell_tri, bad, grid, o, origin, scale, axes, start, stop, out) -> uncertain rays"},
     {"bspline3", bspline3, METH_VARARGS, "bspline3(xi, tu, tv, ku, kv, nv, ct, out, out_u, out_v) -> None"},
     {"nearest_2d", nearest_2d, METH_VARARGS, "nearest_2d(pts, q, out, gap) -> queries left to cKDTree (out -1)"},
+    {"nurbs_rational", nurbs_rational, METH_VARARGS, "nurbs_rational(h, hu, hv, du, dv, s, su, sv) -> 0, or 1 (not finite)"},
+    {"unit_normals", unit_normals, METH_VARARGS,
+     "unit_normals(pts, su, sv, normal_rel, angle_rad, sign, out, bad) -> the number of bad rows"},
     {"axis_grid", axis_grid, METH_VARARGS,
      "axis_grid(vs, faces, p) -> (tab, cell_start, cell_tri, bad, g0a, g0b, na, nb)"},
     {NULL, NULL, 0, NULL}};

@@ -21,6 +21,14 @@ from ..errors import SurfaceError
 from ..tolerances import TOL
 from .base import MAX_COORD_MM, Surface, SurfaceSample
 
+try:  # the compiled division and normals (optional; the numpy code below is the reference, the same bits)
+    from .. import _fastgeom as _fg
+
+    if not hasattr(_fg, "unit_normals"):  # pragma: no cover - an extension built before these were added
+        _fg = None
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _fg = None
+
 #: largest ratio of a net's largest weight to its smallest [-]: a rational surface is unchanged by scaling
 #: all its weights, and CAD weights lie within a few decades of each other; beyond this the homogeneous
 #: sums under- and overflow
@@ -180,8 +188,10 @@ class NurbsSurface(Surface):
         if u.size and (u.min() < lo or u.max() > hi or v.min() < lo or v.max() > hi):
             raise SurfaceError(f"{self.source or 'surface'}: parameters (u, v) must lie in [0, 1], got u in "
                                f"[{u.min():g}, {u.max():g}], v in [{v.min():g}, {v.max():g}]")
-        uu = self._dom_u[0] + np.clip(u, 0.0, 1.0) * (self._dom_u[1] - self._dom_u[0])
-        vv = self._dom_v[0] + np.clip(v, 0.0, 1.0) * (self._dom_v[1] - self._dom_v[0])
+        # t0 + 1 * (t1 - t0) may round one ulp past t1 (for about one knot domain in six not starting at 0),
+        # which is outside the spline's domain (NaN): the end is clamped to t1
+        uu = np.minimum(self._dom_u[0] + np.clip(u, 0.0, 1.0) * (self._dom_u[1] - self._dom_u[0]), self._dom_u[1])
+        vv = np.minimum(self._dom_v[0] + np.clip(v, 0.0, 1.0) * (self._dom_v[1] - self._dom_v[0]), self._dom_v[1])
         return np.stack([uu.ravel(), vv.ravel()], axis=1), u.shape
 
     def derivatives(self, u: Any, v: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -192,22 +202,35 @@ class NurbsSurface(Surface):
         points_mm, du_mm, dv_mm : (..., 3) float - S, dS/du, dS/dv [mm].
         """
         xi, shape = self._params(u, v)
+        s, su, sv = self._derivatives_flat(xi)
+        return s.reshape(shape + (3,)), su.reshape(shape + (3,)), sv.reshape(shape + (3,))
+
+    def _derivatives_flat(self, xi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(S, S_u, S_v), each (n, 3), at the knot-domain parameters ``xi`` (n, 2): the homogeneous spline
+        divided through (``_fastgeom.nurbs_rational`` where built: the numpy arithmetic below, the same bits)."""
         h = self._spline(xi)
         hu = self._spline(xi, nu=(1, 0))
         hv = self._spline(xi, nu=(0, 1))
+        du = self._dom_u[1] - self._dom_u[0]
+        dv = self._dom_v[1] - self._dom_v[0]
+        if _fg is not None and all(a.dtype == np.float64 and a.flags.c_contiguous and a.shape == (len(xi), 4)
+                                   for a in (h, hu, hv)):
+            s, su, sv = np.empty((len(xi), 3)), np.empty((len(xi), 3)), np.empty((len(xi), 3))
+            if not _fg.nurbs_rational(h, hu, hv, float(du), float(dv), s, su, sv):
+                return s, su, sv
         w = h[:, 3:4]
         with np.errstate(all="ignore"):  # a value out of range is caught below, not warned about
             s = h[:, :3] / w
             # quotient rule on the homogeneous form: S_u = (A_u - w_u S) / w
-            su = (hu[:, :3] - hu[:, 3:4] * s) / w * (self._dom_u[1] - self._dom_u[0])
-            sv = (hv[:, :3] - hv[:, 3:4] * s) / w * (self._dom_v[1] - self._dom_v[0])
+            su = (hu[:, :3] - hu[:, 3:4] * s) / w * du
+            sv = (hv[:, :3] - hv[:, 3:4] * s) / w * dv
         if not (np.isfinite(s).all() and np.isfinite(su).all() and np.isfinite(sv).all()):
             ok = np.isfinite(s).all(axis=1) & np.isfinite(su).all(axis=1) & np.isfinite(sv).all(axis=1)
             k = int(np.argmin(ok))
             uk, vk = self._unit_params(xi[k])
             raise SurfaceError(f"{self.source or 'surface'}: the surface or its derivatives overflow at "
                                f"u={uk:.6g}, v={vk:.6g} (knots or weights out of range)")
-        return s.reshape(shape + (3,)), su.reshape(shape + (3,)), sv.reshape(shape + (3,))
+        return s, su, sv
 
     def _unit_params(self, xi: FloatArray) -> tuple[float, float]:
         """Knot-domain parameters (2,) back to the normalised (u, v) in [0, 1]."""
@@ -226,6 +249,8 @@ class NurbsSurface(Surface):
         there too (``S_u`` and ``S_v`` parallel or zero: collinear or coincident control
         points) the surface is degenerate and no normal exists.
         """
+        if _fg is not None:
+            return self._evaluate_compiled(u, v)
         pts, su, sv = self.derivatives(u, v)
         n = np.cross(su, sv)
         norm = np.linalg.norm(n, axis=-1)
@@ -249,6 +274,30 @@ class NurbsSurface(Surface):
             norm[bad] = norm_b
         n = self._sign * n / norm[..., None]
         return SurfaceSample(pts, n, np.ones(pts.shape[:-1], dtype=bool))
+
+    def _evaluate_compiled(self, u: Any, v: Any) -> SurfaceSample:
+        """:meth:`evaluate` by ``_fastgeom.unit_normals`` (the same bits): the normals of the rows that are not
+        degenerate in one compiled pass; the degenerate ones nudged as :meth:`evaluate` does."""
+        xi, shape = self._params(u, v)
+        pts, su, sv = self._derivatives_flat(xi)
+        n = np.empty_like(pts)
+        bad = np.empty(len(pts), dtype=np.uint8)
+        if _fg.unit_normals(pts, su, sv, float(TOL.normal_rel), float(TOL.angle_rad), float(self._sign), n, bad):
+            sel = bad.view(bool)
+            ub, vb = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
+            u0, v0 = ub.reshape(-1)[sel], vb.reshape(-1)[sel]
+            _, su_b, sv_b = self.derivatives(u0 + TOL.normal_nudge_param * np.sign(0.5 - u0),
+                                             v0 + TOL.normal_nudge_param * np.sign(0.5 - v0))
+            nb = np.cross(su_b, sv_b)
+            norm_b = np.linalg.norm(nb, axis=-1)
+            undefined = _parallel(su_b, sv_b, norm_b)
+            if np.any(undefined):
+                k = int(np.argmax(undefined))
+                raise SurfaceError(f"{self.source or 'surface'}: surface is degenerate (zero area, normal undefined: "
+                                   f"dS/du and dS/dv are parallel or zero) at u={float(u0[k]):.6g}, "
+                                   f"v={float(v0[k]):.6g}")
+            n[sel] = self._sign * nb / norm_b[..., None]
+        return SurfaceSample(pts.reshape(shape + (3,)), n.reshape(shape + (3,)), np.ones(shape, dtype=bool))
 
     # -- properties ------------------------------------------------------------------
 

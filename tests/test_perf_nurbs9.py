@@ -1,0 +1,189 @@
+"""The NURBS surface's division and normals by ``finplan._fastgeom`` (``nurbs_rational``, ``unit_normals``):
+the same bits as the numpy arithmetic of :meth:`NurbsSurface.derivatives` and :meth:`~NurbsSurface.evaluate`,
+which stays the reference (``nurbs._fg = None``), on the shipped surfaces, random rational nets, the
+degenerate rows the nudge handles, and the errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from finplan.errors import SurfaceError
+from finplan.geometry import nurbs as N
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.skipif(N._fg is None, reason="finplan._fastgeom not built")
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
+
+
+def _both(monkeypatch, fn):
+    """fn() with the compiled path, then with numpy's (the reference)."""
+    fast = fn()
+    with monkeypatch.context() as m:
+        m.setattr(N, "_fg", None)
+        ref = fn()
+    return fast, ref
+
+
+def _same_sample(a, b) -> None:
+    assert a.points_mm.shape == b.points_mm.shape and a.normals.shape == b.normals.shape
+    assert np.array_equal(_bits(a.points_mm), _bits(b.points_mm))
+    assert np.array_equal(_bits(a.normals), _bits(b.normals))
+    assert np.array_equal(a.hit, b.hit) and a.hit.shape == a.points_mm.shape[:-1] and a.face is None
+
+
+def _params(rng, shape):
+    u, v = rng.uniform(0.0, 1.0, shape), rng.uniform(0.0, 1.0, shape)
+    flat_u, flat_v = u.reshape(-1), v.reshape(-1)
+    flat_u[:4], flat_v[4:8] = [0.0, 1.0, 0.0, 1.0], [0.0, 1.0, 1.0, 0.0]  # the edges and corners
+    return u, v
+
+
+@pytest.mark.parametrize("name", ["die.json", "violin-top.yaml", "sphere-cap.yaml", "saddle.yaml",
+                                  "curved-plate-r1000.yaml"])
+def test_shipped_surfaces_same_bits(monkeypatch, name):
+    from finplan.geometry import load_surface
+
+    s = load_surface(ROOT / "surfaces" / name)
+    assert isinstance(s, N.NurbsSurface)
+    rng = np.random.default_rng(len(name))
+    u, v = _params(rng, (70, 90))
+    fast, ref = _both(monkeypatch, lambda: s.evaluate(u, v))
+    _same_sample(fast, ref)
+    df, dr = _both(monkeypatch, lambda: s.derivatives(u, v))
+    for a, b in zip(df, dr):
+        assert a.shape == (70, 90, 3) and np.array_equal(_bits(a), _bits(b))
+
+
+def _random_surface(rng, rational: bool) -> N.NurbsSurface:
+    pu, pv = int(rng.integers(1, 6)), int(rng.integers(1, 6))
+    nu, nv = pu + int(rng.integers(1, 6)), pv + int(rng.integers(1, 6))
+
+    def knots(p, n):
+        inner = np.sort(rng.uniform(0.1, 0.9, n - p - 1))
+        if len(inner) >= 2 and p >= 2:
+            inner[1] = inner[0]  # a repeated knot
+        lo, hi = rng.uniform(-3, 0), rng.uniform(1, 4)
+        return np.concatenate([[lo] * (p + 1), lo + (hi - lo) * inner, [hi] * (p + 1)])
+
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    net = np.stack([10.0 * i + rng.normal(0, 1, i.shape), 10.0 * j + rng.normal(0, 1, i.shape),
+                    rng.normal(0, 5, i.shape)], axis=2)
+    w = rng.uniform(0.2, 5.0, (nu, nv)) if rational else None
+    return N.NurbsSurface(pu, pv, knots(pu, nu), knots(pv, nv), net, w)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_nets_same_bits(monkeypatch, seed):
+    rng = np.random.default_rng(100 + seed)
+    s = _random_surface(rng, rational=seed % 3 != 0)
+    u, v = _params(rng, (3001,))
+    fast, ref = _both(monkeypatch, lambda: s.evaluate(u, v))
+    _same_sample(fast, ref)
+    # a scalar and a grid keep their shapes
+    fs, rs = _both(monkeypatch, lambda: s.evaluate(0.25, 0.75))
+    assert fs.points_mm.shape == (3,)
+    _same_sample(fs, rs)
+    fg_, rg_ = _both(monkeypatch, lambda: s.evaluate(*np.meshgrid(np.linspace(0, 1, 7), np.linspace(0, 1, 5),
+                                                                   indexing="ij")))
+    _same_sample(fg_, rg_)
+
+
+def test_a_collapsed_edge_takes_the_nudged_normal_in_both(monkeypatch):
+    """A pole (a row of equal control points): its rows are marked bad by the compiled pass and nudged as the
+    numpy path nudges them, the other rows normalised in the pass: the same bits throughout."""
+    net = np.array([[[10.0 * i * (j - 1.5), 10.0 * i, 5.0 * i] for j in range(4)] for i in range(4)])
+    s = N.NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1, 1, 1], net)
+    u = np.concatenate([np.zeros(50), np.linspace(0, 1, 50)])
+    v = np.concatenate([np.linspace(0, 1, 50), np.linspace(0, 1, 50)])
+    fast, ref = _both(monkeypatch, lambda: s.evaluate(u, v))
+    _same_sample(fast, ref)
+    assert np.all(np.isfinite(fast.normals)) and np.allclose(np.linalg.norm(fast.normals, axis=1), 1.0)
+    # the pole's rows were the compiled pass's bad ones
+    pts, su, sv = (a.reshape(-1, 3) for a in s.derivatives(u, v))
+    out, bad = np.full_like(pts, -7.0), np.zeros(len(pts), np.uint8)
+    from finplan.tolerances import TOL
+
+    nbad = N._fg.unit_normals(pts, su, sv, TOL.normal_rel, TOL.angle_rad, 1.0, out, bad)
+    assert nbad == int(bad.sum()) and np.all(bad[:50] == 1) and np.all(bad[51:] == 0)
+    assert np.all(out[bad == 1] == -7.0)  # left for the caller
+
+
+def test_a_degenerate_point_and_an_overflow_give_the_same_errors(monkeypatch):
+    net = np.array([[[10.0 * i, 10.0 * j, 0.0] for j in range(4)] for i in range(4)])
+    net[3] = [[30.0 + k, 0.0, 0.0] for k in range(4)]
+    net[2] = [[20.0 + k, 0.0, 0.0] for k in range(4)]
+    ok = N.NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1, 1, 1], net * 0 + np.array(
+        [[[10.0 * i, 10.0 * j, float((i * j) % 3)] for j in range(4)] for i in range(4)]))
+    with np.errstate(over="ignore"):
+        ok._spline._ct[:3] *= 1e308  # the homogeneous sums overflow (no net the constructor accepts does)
+    ok._spline._memo = None
+    msgs = []
+    for fg in (N._fg, None):
+        monkeypatch.setattr(N, "_fg", fg)
+        with pytest.raises(SurfaceError, match="surface is degenerate") as exc:  # refused on its check grid
+            N.NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1, 1, 1], net)
+        with pytest.raises(SurfaceError, match="overflow") as exc2:
+            ok.evaluate(np.array([0.5, 0.25]), np.array([0.5, 0.75]))
+        msgs.append((str(exc.value), str(exc2.value)))
+    assert msgs[0] == msgs[1]
+
+
+def test_nurbs_rational_flags_values_that_are_not_finite():
+    h = np.array([[1.0, 2.0, 3.0, 0.0], [1.0, 2.0, 3.0, 2.0]])
+    hu = np.ones((2, 4))
+    hv = np.ones((2, 4))
+    s, su, sv = np.empty((2, 3)), np.empty((2, 3)), np.empty((2, 3))
+    assert N._fg.nurbs_rational(h, hu, hv, 1.0, 1.0, s, su, sv) == 1  # w = 0: infinite
+    h[0, 3] = 4.0
+    assert N._fg.nurbs_rational(h, hu, hv, 2.0, 3.0, s, su, sv) == 0
+    w = h[:, 3:4]
+    ref = h[:, :3] / w
+    assert np.array_equal(s, ref)
+    assert np.array_equal(su, (hu[:, :3] - hu[:, 3:4] * ref) / w * 2.0)
+    assert np.array_equal(sv, (hv[:, :3] - hv[:, 3:4] * ref) / w * 3.0)
+    with pytest.raises(ValueError):
+        N._fg.nurbs_rational(h[:, :3].copy(), hu, hv, 1.0, 1.0, s, su, sv)
+
+
+def test_the_plan_on_the_die_is_the_same_either_way(monkeypatch):
+    import warnings
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+
+    warnings.simplefilter("ignore")
+    r = load_recipe(ROOT / "recipes" / "die-hilbert5.yaml", ["path.order=4"])
+    fast, ref = _both(monkeypatch, lambda: plan(r).trajectory)
+    for name in ("t_s", "points_mm", "quats_wxyz", "normals", "feed_mm_s"):
+        a, b = getattr(fast, name), getattr(ref, name)
+        assert np.array_equal(_bits(a), _bits(b)), name
+
+
+def test_a_knot_domain_whose_end_rounds_past_its_last_knot_evaluates_there():
+    """t0 + 1 * (t1 - t0) is one ulp above t1 for these knots: the edge u = 1 (or v = 1) was outside the
+    spline's domain, NaN, and the surface was refused as overflowing when made. Now the end is clamped:
+    the corner is the net's corner (a clamped B-spline interpolates it), as geomdl evaluates it."""
+    lo, hi = -1.124713600185999, 3.6916414029087266
+    assert lo + 1.0 * (hi - lo) > hi
+    net = np.array([[[10.0 * i, 10.0 * j, float((i * j) % 3)] for j in range(4)] for i in range(4)])
+    k = [lo] * 4 + [hi] * 4
+    s = N.NurbsSurface(3, 3, k, k, net)
+    p = s.evaluate(np.array([1.0, 0.0, 1.0]), np.array([1.0, 1.0, 0.0])).points_mm
+    assert np.allclose(p, [net[3, 3], net[0, 3], net[3, 0]], rtol=0, atol=1e-9)
+    geomdl = pytest.importorskip("geomdl")
+    from geomdl import BSpline
+
+    g = BSpline.Surface()
+    g.degree_u = g.degree_v = 3
+    g.ctrlpts_size_u = g.ctrlpts_size_v = 4
+    g.ctrlpts = net.reshape(-1, 3).tolist()
+    g.knotvector_u = g.knotvector_v = k
+    assert geomdl is not None
+    assert np.allclose(p[0], g.evaluate_single((1.0, 1.0)), rtol=0, atol=1e-9)  # (its knots normalised)
