@@ -203,10 +203,18 @@ def spin_frames(points_mm: FloatArray, normals: FloatArray, breaks: Any, spin: s
     corners = b[1:-1] if len(b) > 2 else np.zeros(0, dtype=np.intp)
     th, ph = contact_angle_rad, tilt_angle_rad
     fast = _minimal_compiled(p, nrm, corners, None, th, ph) if spin == "minimal" else None
+    dcols = None
+    if fast is None and spin == "minimal" and _fg is not None and n >= 2:
+        # declined: a repeated point (a move starting with a chord of zero, as Hilbert paths on the die have)
+        # is numpy's to carry a direction over; with numpy's travel directions given, the compiled pass does
+        # the rest (it declines again only for an undefined frame or a reversing axis: numpy's cases)
+        dcols = _travel_columns(p, b)
+        fast = _minimal_compiled(p, nrm, corners, dcols, th, ph)
     if fast is not None:
         q, q_in = fast
         return _corner_tail(q, q_in, corners, compiled=True)
-    dcols = _travel_columns(p, b)
+    if dcols is None:
+        dcols = _travel_columns(p, b)
     d_out = np.column_stack(dcols) if n else np.zeros((0, 3))
     d_in = _incoming_directions(p, d_out, corners) if len(corners) else np.zeros((0, 3))
     if spin == "travel":

@@ -1,7 +1,9 @@
-"""The NURBS surface's division and normals by ``finplan._fastgeom`` (``nurbs_rational``, ``unit_normals``):
-the same bits as the numpy arithmetic of :meth:`NurbsSurface.derivatives` and :meth:`~NurbsSurface.evaluate`,
-which stays the reference (``nurbs._fg = None``), on the shipped surfaces, random rational nets, the
-degenerate rows the nudge handles, and the errors."""
+"""The ninth pass on the plan: a NURBS surface's division and normals by ``finplan._fastgeom``
+(``nurbs_rational``, ``unit_normals``): the same bits as the numpy arithmetic of
+:meth:`NurbsSurface.derivatives` and :meth:`~NurbsSurface.evaluate`, which stays the reference
+(``nurbs._fg = None``), on the shipped surfaces, random rational nets, the degenerate rows the nudge handles,
+and the errors; the knot domain's end; and ``spin: minimal``'s compiled frames on paths with repeated
+points (numpy's travel directions given)."""
 
 from __future__ import annotations
 
@@ -187,3 +189,57 @@ def test_a_knot_domain_whose_end_rounds_past_its_last_knot_evaluates_there():
     g.knotvector_u = g.knotvector_v = k
     assert geomdl is not None
     assert np.allclose(p[0], g.evaluate_single((1.0, 1.0)), rtol=0, atol=1e-9)  # (its knots normalised)
+
+
+# --- spin: minimal on a path with repeated points ------------------------------------------------------
+
+def test_repeated_points_take_the_compiled_pass_with_numpys_directions(monkeypatch):
+    """A move starting on a repeated point (a chord of zero, as the die's Hilbert paths have at some of their
+    links) makes the compiled pass decline with its own directions; it is then run with numpy's travel
+    directions (which carry a direction over the zero chord) instead of leaving every frame to numpy: the
+    same bits as numpy's frames, for lead and tilt too."""
+    from finplan.trajectory import spin
+
+    sys_path = str(ROOT / "tests")
+    monkeypatch.syspath_prepend(sys_path)
+    from test_perf_path4 import _assert_frames_equal, _frames_both, _wavy_path
+
+    p, nrm, b = _wavy_path(900, 4)
+    p[b[5] + 1] = p[b[5]]  # the 5th inner move starts with a zero chord
+    p[b[40]] = p[b[40] - 1]  # and a corner arrives along one
+    p[301] = p[300]
+    p[302] = p[300]  # three equal points inside a move
+    calls = []
+    real = spin._minimal_compiled
+    monkeypatch.setattr(spin, "_minimal_compiled", lambda *a: calls.append((a[3] is None, real(*a))) or calls[-1][1])
+    for th, ph in ((0.0, 0.0), (0.17, 0.05)):
+        calls.clear()
+        fast = spin.spin_frames(p, nrm, b, "minimal", contact_angle_rad=th, tilt_angle_rad=ph)
+        assert [(own, r is None) for own, r in calls] == [(True, True), (False, False)]
+        with monkeypatch.context() as m:
+            m.setattr(spin, "_fg", None)
+            ref = spin.spin_frames(p, nrm, b, "minimal", contact_angle_rad=th, tilt_angle_rad=ph)
+        _assert_frames_equal(fast, ref)
+
+
+def test_the_die_hilbert_plan_takes_the_compiled_frames(monkeypatch):
+    """The shipped main recipe's path has repeated points: its frames come from the compiled pass (the second
+    call, numpy's directions given), the same quaternions as numpy's."""
+    import warnings
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.trajectory import spin
+
+    warnings.simplefilter("ignore")
+    calls = []
+    real = spin._minimal_compiled
+    monkeypatch.setattr(spin, "_minimal_compiled", lambda *a: calls.append(real(*a)) or calls[-1])
+    r = load_recipe(ROOT / "recipes" / "die-hilbert5.yaml")
+    fast = plan(r).trajectory
+    assert len(calls) == 2 and calls[0] is None and calls[1] is not None
+    with monkeypatch.context() as m:
+        m.setattr(spin, "_fg", None)
+        ref = plan(r).trajectory
+    assert np.array_equal(_bits(fast.quats_wxyz), _bits(ref.quats_wxyz))
+    assert np.array_equal(_bits(fast.points_mm), _bits(ref.points_mm))
