@@ -243,3 +243,21 @@ def test_the_die_hilbert_plan_takes_the_compiled_frames(monkeypatch):
         ref = plan(r).trajectory
     assert np.array_equal(_bits(fast.quats_wxyz), _bits(ref.quats_wxyz))
     assert np.array_equal(_bits(fast.points_mm), _bits(ref.points_mm))
+
+
+def test_the_spline_shared_with_a_helper_thread_gives_the_same_bits(monkeypatch):
+    """bspline3 on pieces of the rows, on two threads (the rows are independent): the same bits as one call."""
+    from finplan import threads
+    from finplan.geometry import bspline as B
+    from finplan.geometry import load_surface
+
+    s = load_surface(ROOT / "surfaces" / "die.json")
+    xi = np.random.default_rng(3).uniform(0.0, 1.0, (5001, 2))
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
+    monkeypatch.setattr(B, "THREAD_MIN_POINTS", 10)
+    assert len(threads.row_pieces(len(xi), B.THREAD_MIN_POINTS)) == threads.THREAD_PIECES
+    two = s._spline.evaluate3(xi)
+    monkeypatch.setattr(B, "THREAD_MIN_POINTS", 10**9)
+    one = s._spline.evaluate3(xi)
+    for a, b in zip(two, one):
+        assert np.array_equal(_bits(a), _bits(b))

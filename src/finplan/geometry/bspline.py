@@ -111,6 +111,10 @@ def _evaluate3_numpy(xi, tu, tv, ku, kv, nv, ct, out, out_u, out_v):
         out[bad] = out_u[bad] = out_v[bad] = np.nan
 
 
+#: points from which the compiled evaluation is shared with a helper thread (where one may be used)
+THREAD_MIN_POINTS = 20_000
+
+
 class TensorBSpline:
     """``NdBSpline((tu, tv), c, (ku, kv), extrapolate=False)`` for 2 parameters, the same values bit for bit.
 
@@ -144,7 +148,14 @@ class TensorBSpline:
         n, nc = len(xi), self.shape[2]
         out, out_u, out_v = np.empty((n, nc)), np.empty((n, nc)), np.empty((n, nc))
         if _fg is not None and max(self.ku, self.kv) <= 30 and nc <= 16:  # the compiled loop: the same bits
-            _fg.bspline3(xi, self.tu, self.tv, self.ku, self.kv, self.shape[1], self._ct, out, out_u, out_v)
+            from ..threads import on_threads, row_pieces
+
+            def rows(part: tuple[int, int]) -> None:  # each row its own: pieces on two threads, the same bits
+                a, b = part
+                _fg.bspline3(xi[a:b], self.tu, self.tv, self.ku, self.kv, self.shape[1], self._ct, out[a:b],
+                             out_u[a:b], out_v[a:b])
+
+            on_threads(rows, row_pieces(n, THREAD_MIN_POINTS))
             return out, out_u, out_v
         for a in range(0, n, BLOCK):
             b = min(a + BLOCK, n)
