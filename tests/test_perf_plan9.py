@@ -261,3 +261,24 @@ def test_the_spline_shared_with_a_helper_thread_gives_the_same_bits(monkeypatch)
     one = s._spline.evaluate3(xi)
     for a, b in zip(two, one):
         assert np.array_equal(_bits(a), _bits(b))
+
+
+@pytest.mark.parametrize("density", [0.0, 1e-5, 0.1, 0.25, 0.26, 0.9, 1.0])
+def test_the_gcode_readers_forward_fill_by_repeats_is_the_same(density):
+    """gcode_read._ffill_float by repeating each value up to the next (few values) against the running
+    index of the values (the reference, written out here): the same values, the default before the first,
+    signed zeros and dtype kept."""
+    from finplan.program.gcode_read import _ffill_float
+
+    rng = np.random.default_rng(int(density * 1000))
+    n = 4001
+    here = np.full(n, np.nan)
+    m = rng.random(n) < density
+    here[m] = rng.choice([-0.0, 0.0, 1.5, 20.0, 90.0, -7.25], m.sum())
+    idx = np.where(here == here, np.arange(n), -1)
+    np.maximum.accumulate(idx, out=idx)
+    ref = np.where(idx >= 0, here[np.maximum(idx, 0)], -1.0)
+    got = _ffill_float(here, -1.0)
+    assert got.dtype == np.float64 and np.array_equal(_bits(got), _bits(ref))
+    assert np.array_equal(_bits(_ffill_float(np.full(3, np.nan), 21.0)), _bits(np.full(3, 21.0)))
+    assert _ffill_float(np.zeros(0), 1.0).shape == (0,)

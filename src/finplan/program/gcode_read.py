@@ -568,6 +568,14 @@ def _ffill(here: IntArray, default: int) -> IntArray:
 
 def _ffill_float(here: FloatArray, default: float) -> FloatArray:
     """Carry the last value that is not NaN forward (``default`` before the first)."""
+    pos = np.flatnonzero(here == here)
+    if len(pos) <= len(here) // 4:  # few values (modal codes, F): each repeated up to the next one, the same values
+        out = np.empty(len(here))
+        first = int(pos[0]) if len(pos) else len(here)
+        out[:first] = default
+        if len(pos):
+            out[first:] = np.repeat(here[pos], np.diff(np.append(pos, len(here))))
+        return out
     idx = np.where(here == here, np.arange(len(here)), -1)
     np.maximum.accumulate(idx, out=idx)
     return np.where(idx >= 0, here[np.maximum(idx, 0)], default)
