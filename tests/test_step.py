@@ -292,8 +292,10 @@ def test_mesh_from_step_within_the_chordal_tolerance(parts):
     assert len(coarse.mesh.faces) < len(m.mesh.faces)
 
 
-def test_without_ocp_the_error_names_the_extra(monkeypatch, parts):
+def test_without_ocp_the_error_names_the_extra(monkeypatch, parts, tmp_path):
     import builtins
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # no face of the part cached yet
 
     real = builtins.__import__
 
@@ -488,3 +490,94 @@ def test_located_faces_keep_their_placement(tmp_path):
     assert np.max(np.abs(shape_mesh(moved, 0.01).bounds_mm - box_mm)) < EXACT_MM
     back = write_step(moved, tmp_path / "moved.step")
     assert np.max(np.abs(np.array(surface_info(back)["bounds_mm"]) - box_mm)) < 1e-6
+
+
+# -- the face cache ------------------------------------------------------------------
+
+
+def _same_face(a, b) -> None:
+    for name in ("degree_u", "degree_v", "face_index", "face_type", "trimmed_area_mm2", "kind", "rational",
+                 "_sign", "_dom_u", "_dom_v"):
+        assert getattr(a, name) == getattr(b, name), name
+    for name in ("knots_u", "knots_v", "control_points_mm", "weights", "trimmed_bounds_mm"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(a.trim_uv) == len(b.trim_uv) and all(np.array_equal(x, y) for x, y in zip(a.trim_uv, b.trim_uv))
+    u, v = np.meshgrid(np.linspace(0, 1, 17), np.linspace(0, 1, 11), indexing="ij")
+    sa, sb = a.evaluate(u, v), b.evaluate(u, v)
+    assert np.array_equal(sa.points_mm, sb.points_mm) and np.array_equal(sa.normals, sb.normals)
+    assert a.info() == b.info()
+
+
+@pytest.mark.parametrize("name", ["holed", "rcyl", "acyl", "bicubic"])
+def test_a_face_read_back_from_the_cache_is_the_same_surface(monkeypatch, tmp_path, parts, name):
+    from finplan.geometry import step
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    calls = []
+    real = step._load_cad
+    monkeypatch.setattr(step, "_load_cad", lambda *a: calls.append(1) or real(*a))
+    cold = load_surface(parts[name])
+    entries = list(step.face_cache_dir().glob("*.npz"))
+    assert len(entries) == 1 and calls == [1]
+    warm = load_surface(parts[name])
+    assert calls == [1]  # read from the cache, not from the part
+    _same_face(cold, warm)
+    assert warm.source == cold.source
+    ref = step.load_cad(parts[name], cache=False)  # and from the part again, the cache bypassed
+    _same_face(ref, warm)
+    assert calls == [1, 1]
+
+
+def test_the_face_cache_is_keyed_by_the_face_and_the_file(monkeypatch, tmp_path, parts):
+    import os
+    import shutil
+
+    from finplan.geometry import step
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    part = tmp_path / "part.step"
+    shutil.copy(parts["holed"], part)
+    a = load_surface(f"{part}#face=0")
+    load_surface(part)  # the only face, asked for without a suffix: an entry of its own
+    assert len(list(step.face_cache_dir().glob("*.npz"))) == 2
+    st = part.stat()
+    os.utime(part, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the part touched: read again
+    b = load_surface(f"{part}#face=0")
+    assert len(list(step.face_cache_dir().glob("*.npz"))) == 3
+    _same_face(a, b)
+    with pytest.raises(SurfaceError, match="face 3 does not exist"):  # an error is not cached
+        load_surface(f"{part}#face=3")
+    load_surface(f"{part}#mesh")  # nor is a mesh
+    assert len(list(step.face_cache_dir().glob("*.npz"))) == 3
+
+
+def test_a_corrupt_entry_is_read_again_and_no_cache_bypasses_it(monkeypatch, tmp_path, parts):
+    from finplan.geometry import step
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    a = load_surface(parts["bicubic"])
+    (entry,) = step.face_cache_dir().glob("*.npz")
+    entry.write_bytes(b"not an npz")
+    b = load_surface(parts["bicubic"])
+    _same_face(a, b)
+    assert entry.stat().st_size > 100  # written again
+    monkeypatch.setenv("FINPLAN_NO_CACHE", "1")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache2"))
+    load_surface(parts["bicubic"])
+    assert not step.face_cache_dir().exists()
+
+
+def test_a_cached_face_loads_without_importing_occt(tmp_path, parts):
+    """The point of the cache: a second command on the part never imports OCCT's bindings (about 1 s)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    code = ("import sys; from finplan.geometry import load_surface; s = load_surface(sys.argv[1]); "
+            "print(len(s.trim_uv), any(m == 'OCP' or m.startswith('OCP.') for m in sys.modules))")
+    first = subprocess.run([sys.executable, "-c", code, str(parts["holed"])], env=env, capture_output=True,
+                           text=True, check=True).stdout.split()
+    second = subprocess.run([sys.executable, "-c", code, str(parts["holed"])], env=env, capture_output=True,
+                            text=True, check=True).stdout.split()
+    assert first == ["2", "True"] and second == ["2", "False"]

@@ -23,6 +23,7 @@ polygons in its normalised (u, v) (:attr:`StepFace.trim_uv`), which
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -414,6 +415,7 @@ def face_surface(face: Any, *, index: int = 0, source: str = "",
     du, dv, ku, kv, poles, w = net_of(bs)
     reversed_ = face.Orientation() == TopAbs_REVERSED
     surf = StepFace(du, dv, ku, kv, poles, w, source=source, flip_normals=reversed_)
+    surf._made_from = (du, dv, ku, kv, poles, w, reversed_)  # what the face cache keeps (_write_face_cache)
     surf.face_index = index
     surf.face_type = kind
     (u0, u1), (v0, v1) = surf._dom_u, surf._dom_v
@@ -473,9 +475,31 @@ def shape_mesh(shape: Any, chord_tol_mm: float, *, source: str = ""):
 # -- entry point ---------------------------------------------------------------------
 
 
-def load_cad(ref: str | Path):
-    """Load ``part.step[#face=N|#mesh[=TOL]]`` as a surface (see the module docstring)."""
+def load_cad(ref: str | Path, *, cache: bool = True):
+    """Load ``part.step[#face=N|#mesh[=TOL]]`` as a surface (see the module docstring).
+
+    A face read once is kept in the user's cache directory (:func:`face_cache_dir`), named by the
+    file's content hash, size and modification time, the face asked for, OCCT's bindings' version and the
+    chordal tolerance of the trim: read back, it is the same surface (the same net, knots, weights, trim
+    and figures, so the same bits), without importing OCCT (about 1 s of every command on a part).  An
+    entry that cannot be read is ignored and rebuilt; ``cache=False`` (or ``FINPLAN_NO_CACHE=1``) bypasses
+    it.  Meshes (``#mesh``) are not cached.
+    """
     r = parse_ref(ref)
+    entry = None
+    if cache and not r.mesh and not os.environ.get("FINPLAN_NO_CACHE"):
+        entry = _face_cache_entry(r)
+        cached = _read_face_cache(entry, str(ref)) if entry is not None else None
+        if cached is not None:
+            return cached
+    surf = _load_cad(r, ref)
+    if entry is not None and isinstance(surf, StepFace):
+        _write_face_cache(entry, surf)
+    return surf
+
+
+def _load_cad(r: CadRef, ref: str | Path):
+    """:func:`load_cad` from the file (OCCT)."""
     shape = read_shape(r.path)
     faces = faces_of(shape)
     if not faces:
@@ -493,3 +517,99 @@ def load_cad(ref: str | Path):
         if not 0 <= idx < len(faces):
             raise SurfaceError(f"{ref}: face {idx} does not exist; the file holds faces 0-{len(faces) - 1}")
     return face_surface(faces[idx], index=idx, source=str(ref))
+
+
+# -- the face cache ------------------------------------------------------------------
+
+#: bumped when what is cached, or how it is computed, changes
+_FACE_CACHE_VERSION = 1
+
+
+def face_cache_dir() -> Path:
+    """Where faces read from CAD parts are cached: ``$XDG_CACHE_HOME/finplan/step``, by default
+    ``~/.cache/finplan/step``."""
+    base = os.environ.get("XDG_CACHE_HOME") or ""
+    root = Path(base) if base and Path(base).is_absolute() else Path.home() / ".cache"
+    return root / "finplan" / "step"
+
+
+def _ocp_version() -> str:
+    """The installed version of OCCT's bindings (from its metadata: no import), or 'none'."""
+    from importlib import metadata
+
+    for dist in ("cadquery-ocp-novtk", "cadquery-ocp"):
+        try:
+            return f"{dist}={metadata.version(dist)}"
+        except metadata.PackageNotFoundError:
+            continue
+    return "none"
+
+
+def _face_cache_entry(r: CadRef) -> Path | None:
+    """The cache file of face ``r.face`` (None: the only face) of ``r.path``, or None where the file cannot
+    be read (the load then says why)."""
+    import hashlib
+
+    try:
+        st = r.path.stat()
+        digest = hashlib.sha256()
+        with r.path.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    except OSError:
+        return None
+    digest.update(f"{st.st_size}:{st.st_mtime_ns}:face={r.face}:{_ocp_version()}:{TOL.chord_mm!r}:"
+                  f"{_FACE_CACHE_VERSION}".encode())
+    return face_cache_dir() / f"{digest.hexdigest()[:40]}.npz"
+
+
+def _write_face_cache(entry: Path, surf: StepFace) -> None:
+    """Store what a face was made from; a cache that cannot be written is skipped."""
+    from ..fileio import atomic_write
+
+    made = getattr(surf, "_made_from", None)
+    if made is None:
+        return
+    du, dv, ku, kv, poles, w, reversed_ = made
+    rings = [np.asarray(t, float) for t in surf.trim_uv]
+    arrays = {"degrees": np.array([du, dv], np.int64), "knots_u": np.asarray(ku, float),
+              "knots_v": np.asarray(kv, float), "poles": np.asarray(poles, float),
+              "weights": np.zeros((0, 0)) if w is None else np.asarray(w, float),
+              "reversed": np.bool_(reversed_), "face_index": np.int64(surf.face_index),
+              "face_type": np.array(surf.face_type), "ring_sizes": np.array([len(t) for t in rings], np.int64),
+              "rings": np.concatenate(rings) if rings else np.zeros((0, 2)),
+              "area": np.float64(surf.trimmed_area_mm2), "bounds": np.asarray(surf.trimmed_bounds_mm, float)}
+    try:
+        with atomic_write(entry, "wb") as fh:
+            np.savez(fh, **arrays)
+    except OSError:
+        pass
+
+
+def _read_face_cache(entry: Path, source: str) -> StepFace | None:
+    """The face of a cache entry, or None when it is missing or unreadable (then it is read again)."""
+    if not entry.is_file():
+        return None
+    try:
+        with np.load(entry, allow_pickle=False) as z:
+            a = {k: z[k] for k in z.files}
+        du, dv = (int(x) for x in a["degrees"])
+        w = a["weights"] if a["weights"].size else None
+        sizes = a["ring_sizes"]
+        rings, at = [], 0
+        for k in sizes:
+            rings.append(a["rings"][at:at + int(k)])
+            at += int(k)
+        if at != len(a["rings"]) or not rings or a["bounds"].shape != (2, 3):
+            return None
+        surf = StepFace(du, dv, a["knots_u"], a["knots_v"], a["poles"], w, source=source,
+                        flip_normals=bool(a["reversed"]))
+        surf._made_from = (du, dv, a["knots_u"], a["knots_v"], a["poles"], w, bool(a["reversed"]))
+        surf.face_index = int(a["face_index"])
+        surf.face_type = str(a["face_type"])
+        surf.trim_uv = rings
+        surf.trimmed_area_mm2 = float(a["area"])
+        surf.trimmed_bounds_mm = a["bounds"]
+        return surf
+    except Exception:  # noqa: BLE001 - a corrupt entry of any kind is read again from the part
+        return None
