@@ -282,3 +282,44 @@ def test_the_gcode_readers_forward_fill_by_repeats_is_the_same(density):
     assert got.dtype == np.float64 and np.array_equal(_bits(got), _bits(ref))
     assert np.array_equal(_bits(_ffill_float(np.full(3, np.nan), 21.0)), _bits(np.full(3, 21.0)))
     assert _ffill_float(np.zeros(0), 1.0).shape == (0,)
+
+
+# --- regions: the even-odd test by bands ------------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", range(40))
+def test_point_in_polygon_by_bands_answers_as_every_edge_does(seed):
+    """Each edge against the points in its y band only: the same answers as every point against every edge
+    (the reference), on star polygons, polygons on a grid (horizontal edges, repeated y's), points on
+    vertices and on edges' heights, NaN points, and no points."""
+    from finplan.toolpaths.region import _point_in_polygon_all, point_in_polygon
+
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(3, 300))
+    th = np.sort(rng.uniform(0, 2 * np.pi, k))
+    r = rng.uniform(0.5, 1.5, k)
+    poly = np.column_stack([r * np.cos(th), r * np.sin(th)])
+    if seed % 4 == 0:
+        poly = np.round(poly, 1)
+    n = int(rng.integers(0, 2000)) if seed else 0
+    p = rng.uniform(-1.6, 1.6, (n, 2))
+    if seed % 3 == 0 and n:
+        p[: n // 3] = np.round(p[: n // 3], 1)
+        p[n // 3: n // 3 + min(k, n - n // 3)] = poly[: min(k, n - n // 3)]  # on the vertices
+    if seed % 5 == 1 and n > 2:
+        p[0] = [np.nan, 0.1]
+        p[1] = [0.2, np.nan]
+    got = point_in_polygon(p, poly)
+    assert got.dtype == bool and got.shape == (n,)
+    assert np.array_equal(got, _point_in_polygon_all(p, poly))
+
+
+def test_point_in_polygon_of_a_square_and_a_polygon_with_nan():
+    from finplan.toolpaths.region import _point_in_polygon_all, point_in_polygon
+
+    sq = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    p = np.array([[1.0, 1.0], [3.0, 1.0], [1.0, 0.0], [1.0, 2.0], [0.0, 1.0], [2.0, 1.0], [-1.0, 1.0]])
+    assert point_in_polygon(p, sq).tolist() == _point_in_polygon_all(p, sq).tolist()
+    assert point_in_polygon(p, sq)[0] and not point_in_polygon(p, sq)[1]
+    bad = sq.copy()
+    bad[2, 1] = np.nan  # the reference decides
+    assert np.array_equal(point_in_polygon(p, bad), _point_in_polygon_all(p, bad))

@@ -181,9 +181,6 @@ def link_inside(chart, cells: IntArray, ac: np.ndarray, bc: np.ndarray, order: i
     neck narrower than a cell) a trimmed face raises :class:`PathError` (raise
     ``path.order``) and a drawn polygon keeps the straight move.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import breadth_first_order
-
     from .region import segments_inside
 
     n = 2 ** order
@@ -198,6 +195,9 @@ def link_inside(chart, cells: IntArray, ac: np.ndarray, bc: np.ndarray, order: i
         ok[sel] = segments_inside(chart, pts[sel], pts[sel + 1], LINK_SAMPLES_PER_CELL * int(st))
     if ok.all():
         return pts
+    from scipy.sparse import coo_matrix  # (imported only for a walk round a hole: 0.3 s)
+    from scipy.sparse.csgraph import breadth_first_order
+
     # graph of kept cells: 4-neighbours whose centre-to-centre link stays inside
     node = -np.ones((n, n), dtype=np.int64)
     node[cells[:, 0], cells[:, 1]] = np.arange(len(cells))

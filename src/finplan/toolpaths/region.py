@@ -139,7 +139,43 @@ class Chart:
 
 
 def point_in_polygon(p: FloatArray, poly: FloatArray) -> BoolArray:
-    """Even-odd rule, vectorised: (n, 2) points in a (k, 2) polygon."""
+    """Even-odd rule, vectorised: (n, 2) points in a (k, 2) polygon.
+
+    Each edge is tested only against the points whose y lies in its band [min(ya, yb), max(ya, yb)) (the
+    points sorted by y), the only ones the crossing test ``(ya > y) != (yb > y)`` can pass: the same
+    arithmetic for those pairs as :func:`_point_in_polygon_all` (every point against every edge, the
+    reference, still used for a polygon with a coordinate that is not finite), so the same answers, in
+    work that grows with the crossings rather than with points times edges."""
+    p = np.asarray(p, float)
+    poly = np.asarray(poly, float)
+    n = len(p)
+    if n == 0 or len(poly) == 0 or not np.isfinite(poly).all():
+        return _point_in_polygon_all(p, poly)
+    xa, ya = poly[:, 0], poly[:, 1]
+    xb, yb = np.roll(xa, -1), np.roll(ya, -1)
+    y = p[:, 1]
+    order = np.argsort(y, kind="stable")
+    ys = y[order]  # NaNs last: no band reaches them (the reference counts no crossing for a NaN y either)
+    lo = np.searchsorted(ys, np.minimum(ya, yb), side="left")
+    hi = np.searchsorted(ys, np.maximum(ya, yb), side="left")
+    counts = hi - lo
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(n, dtype=bool)
+    edge = np.repeat(np.arange(len(poly)), counts)
+    # the sorted positions lo[e], lo[e] + 1, ..., hi[e] - 1 of each edge's band, one after the other
+    start = np.repeat(lo - np.cumsum(counts) + counts, counts)
+    pts = order[start + np.arange(total)]
+    ye, xe = y[pts], p[pts, 0]
+    e_xa, e_ya = xa[edge], ya[edge]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xi = e_xa + (ye - e_ya) * (xb[edge] - e_xa) / (yb[edge] - e_ya)
+    hits = np.bincount(pts[xe < xi], minlength=n)
+    return (hits % 2) == 1
+
+
+def _point_in_polygon_all(p: FloatArray, poly: FloatArray) -> BoolArray:
+    """:func:`point_in_polygon` by testing every point against every edge (the reference)."""
     x, y = p[:, 0:1], p[:, 1:2]
     xa, ya = poly[:, 0], poly[:, 1]
     xb, yb = np.roll(xa, -1), np.roll(ya, -1)
