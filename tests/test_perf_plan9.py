@@ -323,3 +323,67 @@ def test_point_in_polygon_of_a_square_and_a_polygon_with_nan():
     bad = sq.copy()
     bad[2, 1] = np.nan  # the reference decides
     assert np.array_equal(point_in_polygon(p, bad), _point_in_polygon_all(p, bad))
+
+
+# --- the removal map's FFTs on two threads without scipy ------------------------------------------------
+
+@pytest.mark.parametrize("shape, kshape", [((70, 900), (21, 21)), ((301, 257), (33, 9)), ((3, 5), (3, 3))])
+def test_the_removal_maps_fft_on_two_threads_is_scipys_and_one_threads_bits(shape, kshape, monkeypatch):
+    """numpy.fft shared between two threads by pieces of rows and columns (sim.removal._split_fft): the same
+    bits as one thread and as scipy.fft with two workers, for the kernel's spectrum and for the map."""
+    import os
+
+    from finplan.sim import removal as RM
+
+    if not RM._NUMPY_FFT_OUT:
+        pytest.skip("numpy.fft without out=: scipy.fft shares the transforms")
+    rng = np.random.default_rng(shape[1])
+    a, k = rng.random(shape), rng.random(kshape)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.delenv("FINPLAN_SIM_THREADS", raising=False)
+    monkeypatch.setattr(RM, "FFT_THREAD_CELLS", 10 ** 18)
+    RM._LAST_SPECTRUM.clear()
+    ks1 = RM.kernel_spectrum(a.shape, k)
+    one = RM.convolve_spectrum(a, ks1)
+    monkeypatch.setattr(RM, "FFT_THREAD_CELLS", 0)
+    assert RM._fft_workers(1) == 2 and RM._fft_module(2) is np.fft
+    calls = []
+    real = RM._split_fft
+    monkeypatch.setattr(RM, "_split_fft", lambda *a, **kw: calls.append(kw.get("workers")) or real(*a, **kw))
+    RM._LAST_SPECTRUM.clear()
+    ks2 = RM.kernel_spectrum(a.shape, k)
+    two = RM.convolve_spectrum(a, ks2)
+    assert calls == [2] * 6
+    assert np.array_equal(ks1.spec, ks2.spec) and np.array_equal(_bits(one), _bits(two))
+    sfft = pytest.importorskip("scipy.fft")
+    monkeypatch.setattr(RM, "_fft_module", lambda w: sfft)
+    monkeypatch.setattr(RM, "_NUMPY_FFT_OUT", False)  # the scipy path, two workers
+    RM._LAST_SPECTRUM.clear()
+    ks3 = RM.kernel_spectrum(a.shape, k)
+    three = RM.convolve_spectrum(a, ks3)
+    assert np.array_equal(ks1.spec, ks3.spec) and np.array_equal(_bits(one), _bits(three))
+    RM._LAST_SPECTRUM.clear()
+
+
+def test_a_large_maps_run_imports_no_scipy_fft():
+    """seed 001's run makes a map of more than FFT_THREAD_CELLS padded cells: its FFTs share two threads
+    through numpy, without importing scipy.fft (0.3 s of the command)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, os\nfrom finplan.recipe import load_recipe\nfrom finplan.planning import plan\n"
+            "from finplan.backends.sim import SimBackend\nfrom finplan.sim import removal as RM\n"
+            f"r = load_recipe({str(ROOT / 'recipes' / 'sim-seed001-hybrid.yaml')!r})\n"
+            "seen = []\nreal = RM._split_fft\n"
+            "RM._split_fft = lambda *a, **k: seen.append(k.get('workers')) or real(*a, **k)\n"
+            "SimBackend().run(plan(r))\n"
+            "print(max(seen) if seen else 0, any(m.startswith('scipy.fft') for m in sys.modules))")
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "FINPLAN_SIM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    workers, scipy_fft = out.stdout.split()
+    from finplan.sim.pages import helper_cpus
+
+    assert scipy_fft == "False"
+    assert int(workers) == (2 if helper_cpus() >= 2 else 1)

@@ -372,13 +372,36 @@ def next_fast_len_real(n: int) -> int:
 
 
 def _fft_module(workers: int) -> Any:
-    """numpy.fft for one thread (pocketfft, as scipy.fft: the same values bit for bit, without scipy's
-    0.3-0.5 s import, tests/test_perf_cmd7.py), scipy.fft where its threads are wanted."""
-    if workers > 1:
+    """numpy.fft (pocketfft, as scipy.fft: the same values bit for bit, without scipy's 0.3-0.5 s import,
+    tests/test_perf_cmd7.py), shared among threads by :func:`_split_fft` where its ``out=`` is known (numpy
+    2); scipy.fft where threads are wanted and numpy cannot write into slices (numpy 1.26)."""
+    if workers > 1 and not _NUMPY_FFT_OUT:
         from scipy import fft as sfft
 
         return sfft
     return np.fft
+
+
+def _split_fft(fn: Any, x: np.ndarray, n: "int | None", axis: int, out: np.ndarray, norm: "str | None" = None,
+               workers: int = 1) -> np.ndarray:
+    """``fn(x, n, axis=axis, norm=norm, out=out)`` (a numpy.fft function) with its 1-D transforms shared among
+    ``workers`` threads: pieces of the other axis (rows for axis 1, columns for axis 0), each transform whole
+    on one thread (numpy's FFTs run without the GIL), so the same values as one call (and as scipy.fft's
+    ``workers``)."""
+    from ..threads import THREAD_PIECES, on_threads
+
+    m = x.shape[1 - axis]
+    if workers <= 1 or m < 2:
+        fn(x, n, axis=axis, norm=norm, out=out)
+        return out
+    cuts = [m * i // THREAD_PIECES for i in range(THREAD_PIECES + 1)]
+
+    def piece(part: tuple[int, int]) -> None:
+        sl = (slice(None), slice(*part)) if axis == 0 else (slice(*part), slice(None))
+        fn(x[sl], n, axis=axis, norm=norm, out=out[sl])
+
+    on_threads(piece, [(cuts[i], cuts[i + 1]) for i in range(THREAD_PIECES) if cuts[i] < cuts[i + 1]])
+    return out
 
 
 def _fft_args(mod: Any, workers: int, overwrite: bool = False) -> dict:
@@ -399,7 +422,11 @@ def kernel_spectrum(shape: tuple[int, int], k: FloatArray) -> KernelSpectrum:
     fy, fx = next_fast_len_real(sy), next_fast_len_real(sx)
     w = _fft_workers(fy * fx)
     f = _fft_module(w)
-    spec = f.fft(f.rfft(k, fx, axis=1, **_fft_args(f, w)), fy, axis=0, **_fft_args(f, w, True))
+    if f is np.fft and _NUMPY_FFT_OUT and k.dtype == np.float64:  # numpy's, on threads for a large map
+        rows = _split_fft(np.fft.rfft, k, fx, 1, np.empty((k.shape[0], fx // 2 + 1), complex), workers=w)
+        spec = _split_fft(np.fft.fft, rows, fy, 0, np.empty((fy, fx // 2 + 1), complex), workers=w)
+    else:
+        spec = f.fft(f.rfft(k, fx, axis=1, **_fft_args(f, w)), fy, axis=0, **_fft_args(f, w, True))
     spec.flags.writeable = False
     ks = KernelSpectrum((int(shape[0]), int(shape[1])), (int(k.shape[0]), int(k.shape[1])), fy, fx, spec)
     _LAST_SPECTRUM[:] = [(key, ks)]
@@ -462,11 +489,11 @@ def _convolved(a: FloatArray, ks: KernelSpectrum) -> Any:
     fxh = fx // 2 + 1
     bufs = _workspace(key, ((ny, fxh), (fy, fxh), (ny, fx)))
     b_rows, b_spec, b_full = bufs
-    np.fft.rfft(a, fx, axis=1, out=b_rows)
-    np.fft.fft(b_rows, fy, axis=0, out=b_spec)
+    _split_fft(np.fft.rfft, a, fx, 1, b_rows, workers=w)
+    _split_fft(np.fft.fft, b_rows, fy, 0, b_spec, workers=w)
     b_spec *= ks.spec
-    np.fft.ifft(b_spec, axis=0, norm="forward", out=b_spec)
-    np.fft.irfft(b_spec[oy:oy + ny], fx, axis=1, norm="forward", out=b_full)
+    _split_fft(np.fft.ifft, b_spec, None, 0, b_spec, norm="forward", workers=w)
+    _split_fft(np.fft.irfft, b_spec[oy:oy + ny], fx, 1, b_full, norm="forward", workers=w)
     b_full *= 1.0 / (fy * fx)
     try:
         yield b_full[:, ox:ox + nx]
