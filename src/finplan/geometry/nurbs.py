@@ -256,24 +256,25 @@ class NurbsSurface(Surface):
         norm = np.linalg.norm(n, axis=-1)
         bad = (norm < TOL.normal_rel * (1.0 + np.linalg.norm(pts, axis=-1)) ** 2) | _parallel(su, sv, norm)
         if np.any(bad):
-            # a degenerate point (collapsed edge): take the normal a hair towards the middle
             ub, vb = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
-            u0, v0 = ub[bad], vb[bad]
-            ub = u0 + TOL.normal_nudge_param * np.sign(0.5 - u0)
-            vb = v0 + TOL.normal_nudge_param * np.sign(0.5 - v0)
-            _, su_b, sv_b = self.derivatives(ub, vb)
-            nb = np.cross(su_b, sv_b)
-            norm_b = np.linalg.norm(nb, axis=-1)
-            undefined = _parallel(su_b, sv_b, norm_b)
-            if np.any(undefined):
-                k = int(np.argmax(undefined))
-                raise SurfaceError(f"{self.source or 'surface'}: surface is degenerate (zero area, normal undefined: "
-                                   f"dS/du and dS/dv are parallel or zero) at u={float(u0[k]):.6g}, "
-                                   f"v={float(v0[k]):.6g}")
-            n[bad] = nb
-            norm[bad] = norm_b
+            n[bad], norm[bad] = self._nudged(ub[bad], vb[bad])
         n = self._sign * n / norm[..., None]
         return SurfaceSample(pts, n, np.ones(pts.shape[:-1], dtype=bool))
+
+    def _nudged(self, u0: FloatArray, v0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``S_u x S_v`` and its length at degenerate points (a collapsed edge) taken a hair towards the middle;
+        SurfaceError where the normal is undefined there too."""
+        _, su_b, sv_b = self.derivatives(u0 + TOL.normal_nudge_param * np.sign(0.5 - u0),
+                                         v0 + TOL.normal_nudge_param * np.sign(0.5 - v0))
+        nb = np.cross(su_b, sv_b)
+        norm_b = np.linalg.norm(nb, axis=-1)
+        undefined = _parallel(su_b, sv_b, norm_b)
+        if np.any(undefined):
+            k = int(np.argmax(undefined))
+            raise SurfaceError(f"{self.source or 'surface'}: surface is degenerate (zero area, normal undefined: "
+                               f"dS/du and dS/dv are parallel or zero) at u={float(u0[k]):.6g}, "
+                               f"v={float(v0[k]):.6g}")
+        return nb, norm_b
 
     def _evaluate_compiled(self, u: Any, v: Any) -> SurfaceSample:
         """:meth:`evaluate` by ``_fastgeom.unit_normals`` (the same bits): the normals of the rows that are not
@@ -285,17 +286,7 @@ class NurbsSurface(Surface):
         if _fg.unit_normals(pts, su, sv, float(TOL.normal_rel), float(TOL.angle_rad), float(self._sign), n, bad):
             sel = bad.view(bool)
             ub, vb = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
-            u0, v0 = ub.reshape(-1)[sel], vb.reshape(-1)[sel]
-            _, su_b, sv_b = self.derivatives(u0 + TOL.normal_nudge_param * np.sign(0.5 - u0),
-                                             v0 + TOL.normal_nudge_param * np.sign(0.5 - v0))
-            nb = np.cross(su_b, sv_b)
-            norm_b = np.linalg.norm(nb, axis=-1)
-            undefined = _parallel(su_b, sv_b, norm_b)
-            if np.any(undefined):
-                k = int(np.argmax(undefined))
-                raise SurfaceError(f"{self.source or 'surface'}: surface is degenerate (zero area, normal undefined: "
-                                   f"dS/du and dS/dv are parallel or zero) at u={float(u0[k]):.6g}, "
-                                   f"v={float(v0[k]):.6g}")
+            nb, norm_b = self._nudged(ub.reshape(-1)[sel], vb.reshape(-1)[sel])
             n[sel] = self._sign * nb / norm_b[..., None]
         return SurfaceSample(pts.reshape(shape + (3,)), n.reshape(shape + (3,)), np.ones(shape, dtype=bool))
 
