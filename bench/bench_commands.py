@@ -38,6 +38,8 @@ before and after.
    that (both kept in tests/_gcode_old_reader.py, the same results).
 5. ``finplan path stats o8.csv`` against reading the file in-process (and pandas' ``read_csv`` of it)
    and the statistics alone.
+6. ``finplan path generate recipes/step-die-holed-hilbert.yaml`` with the STEP face read from the face cache
+   against read from the part by OCCT (``FINPLAN_NO_CACHE=1``).
 """
 
 from __future__ import annotations
@@ -304,6 +306,32 @@ def bench_stats_of_a_file(tmp: Path, repeat: int) -> None:
           f"{t['cmd'] - t['read'] - t['stats']:.3f} s (start-up and imports)")
 
 
+STEP_RECIPE = ROOT / "recipes" / "step-die-holed-hilbert.yaml"
+
+
+def bench_step_face(tmp: Path, repeat: int) -> None:
+    """``finplan path generate`` on the shipped STEP face with its face read from the cache against read from
+    the part by OCCT (``FINPLAN_NO_CACHE=1``: the import of the bindings and the reading), in one run; the
+    cache is the run's own (``XDG_CACHE_HOME`` in the temporary folder), filled by the warm-up run."""
+    try:
+        import OCP  # noqa: F401
+    except ImportError:
+        print("[6] STEP face: OCCT's bindings not installed, left out")
+        return
+    env_cache = dict(ENV, XDG_CACHE_HOME=str(tmp / "xdg"))
+    env_none = dict(env_cache, FINPLAN_NO_CACHE="1")
+    cmd = finplan_exe() + ["path", "generate", str(STEP_RECIPE), "-o", str(tmp / "step.csv")]
+
+    def go(env: dict) -> None:
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr}")
+
+    t = best_of_each({"cached": lambda: go(env_cache), "occt": lambda: go(env_none)}, repeat)
+    print(f"[6] path generate on the STEP face ({STEP_RECIPE.name}): face from the cache {t['cached']:.3f} s, "
+          f"read by OCCT {t['occt']:.3f} s = {t['occt'] / t['cached']:.2f}x")
+
+
 def bench_startup(repeat: int) -> None:
     reps = max(10, 3 * repeat)
     t = best_of_each({"typer": lambda: run([sys.executable, "-c", "import typer"]),
@@ -326,6 +354,7 @@ def main() -> None:
         bench_marginal_stl(Path(tmp), repeat)
         bench_gcode_reader(Path(tmp), repeat)
         bench_stats_of_a_file(Path(tmp), repeat)
+        bench_step_face(Path(tmp), repeat)
     bench_startup(repeat)
     print(f"machine: {load()} (after)")
 
