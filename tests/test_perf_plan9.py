@@ -387,3 +387,95 @@ def test_a_large_maps_run_imports_no_scipy_fft():
 
     assert scipy_fft == "False"
     assert int(workers) == (2 if helper_cpus() >= 2 else 1)
+
+
+# --- the G-code written beside its gate ---------------------------------------------------------------------
+
+def _gcode_case(max_feed: float):
+    import warnings
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+
+    warnings.simplefilter("ignore")
+    r = load_recipe(ROOT / "recipes" / "die-hilbert5.yaml", ["path.order=3", f"machine.max_feed_mm_s={max_feed}"])
+    return r, plan(r).trajectory
+
+
+def test_gcode_written_beside_its_gate_is_the_program_and_a_failed_gate_keeps_the_old_file(tmp_path):
+    from finplan.errors import LimitError
+    from finplan.program.gcode import gcode_program, write_gcode
+
+    r, tr = _gcode_case(50.0)
+    out = tmp_path / "p.ngc"
+    write_gcode(tr, r, out)
+    assert out.read_text() == gcode_program(tr, r)
+    before = out.read_bytes()
+    slow, tr2 = _gcode_case(1.0)  # the recipe's feed is over this limit: the gate refuses
+    with pytest.raises(LimitError):
+        write_gcode(tr2, slow, out)
+    assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["p.ngc"]
+
+
+@pytest.mark.parametrize("fmt", ["ngc", "parquet"])
+def test_a_pipe_gets_nothing_before_the_gate_passed(tmp_path, fmt):
+    """To a FIFO (written directly, no temporary file) the gate runs first: a refused program is never
+    opened for writing, let alone written (its reader sees an empty pipe); a passed one arrives whole."""
+    import os
+    import threading
+
+    from finplan.errors import LimitError
+    from finplan.program.gcode import gcode_program, write_gcode
+    from finplan.program.poses import write_parquet
+
+    fifo = tmp_path / f"out.{fmt}"
+    os.mkfifo(fifo)
+    rfd = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # a reader, so that a writer's open would not block
+    try:
+        bad, tr_bad = _gcode_case(1.0)
+        from finplan.limits import enforce_trajectory
+
+        with pytest.raises(LimitError):
+            if fmt == "ngc":
+                write_gcode(tr_bad, bad, fifo)
+            else:
+                write_parquet(tr_bad, fifo, gate=lambda: enforce_trajectory(tr_bad, bad, what="the trajectory"))
+        try:
+            got = os.read(rfd, 1 << 16)
+        except BlockingIOError:
+            got = b""
+        assert got == b""
+        ok, tr = _gcode_case(50.0)
+        chunks: list[bytes] = []
+        written = threading.Event()
+
+        def drain() -> None:  # until the end of the file, once the writer has come and gone
+            import select
+
+            while True:
+                select.select([rfd], [], [], 0.5)
+                try:
+                    b = os.read(rfd, 1 << 16)
+                except BlockingIOError:
+                    continue
+                if b:
+                    chunks.append(b)
+                elif written.is_set():
+                    return
+
+        th = threading.Thread(target=drain, daemon=True)
+        if fmt == "ngc":
+            th.start()
+            write_gcode(tr, ok, fifo)
+        else:
+            th.start()
+            write_parquet(tr, fifo, gate=lambda: enforce_trajectory(tr, ok, what="the trajectory"))
+        written.set()
+        th.join(30)
+        data = b"".join(chunks)
+        if fmt == "ngc":
+            assert data.decode() == gcode_program(tr, ok)
+        else:
+            assert data[:4] == b"PAR1" and data[-4:] == b"PAR1"
+    finally:
+        os.close(rfd)

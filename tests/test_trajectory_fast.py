@@ -246,10 +246,15 @@ def test_travel_directions_are_the_row_formula_bit_for_bit():
 def test_frames_and_quaternions_agree_with_the_matrix_formulas(th, ph):
     scipy_rot = pytest.importorskip("scipy.spatial.transform").Rotation
     n = 4000
-    nrm = RNG.normal(size=(n, 3))
+    rng = np.random.default_rng(20261215)  # its own draws: the same inputs whichever tests ran before
+    nrm = rng.normal(size=(n, 3))
     nrm[: n // 2, 2] = np.abs(nrm[: n // 2, 2]) + 3  # mostly upward normals, and all others
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    d = RNG.normal(size=(n, 3))
+    d = rng.normal(size=(n, 3))
+    # a travel direction within a degree of the normal leaves x = d - (d.z) z short and the formulas apart
+    # by more than the rounding: drawn again (row 7 tests that case: the fallback tangent)
+    near = np.abs(np.einsum("ij,ij->i", d, nrm)) > np.cos(np.radians(1.0)) * np.linalg.norm(d, axis=1)
+    d[near] = np.cross(nrm[near], [0.0, 0.0, 1.0]) + nrm[near] * 0.5
     d[7] = nrm[7]  # travel along the normal: the deterministic fallback tangent
     ref = _ref_frames(nrm[8:], d[8:], th, ph)
     fr = tool_frames(nrm, d, th, ph)

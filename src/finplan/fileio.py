@@ -449,6 +449,35 @@ class WritebackFile:
 WRITEBACK_BYTES = 1 << 22
 
 
+def write_beside_gate(path: str | os.PathLike[str], mode: str, write: "Callable[[IO], Any]",
+                      gate: "Callable[[], Any]") -> None:
+    """``write(fh)`` to ``path`` (:func:`atomic_write`) with the check ``gate()`` it must pass.
+
+    To a regular file, the temporary file is written on a second thread while the gate runs on this one
+    (:func:`finplan.threads.beside`); the file takes ``path``'s name only after both ended well, so a
+    failed gate leaves ``path`` as it was.  To a device, a FIFO or a descriptor (written directly, with no
+    temporary file), the gate runs first and nothing is opened or written before it passed.
+    """
+    from .threads import beside
+
+    kind, _ = output_target(path)
+    if kind != "file":
+        gate()
+        with atomic_write(path, mode) as fh:
+            write(fh)
+        return
+    with atomic_write(path, mode) as fh:
+        try:
+            regular = stat.S_ISREG(os.fstat(fh.fileno()).st_mode)
+        except (AttributeError, OSError, ValueError):
+            regular = False
+        if not regular:  # the path became a device since it was looked at: the gate first after all
+            gate()
+            write(fh)
+            return
+        beside(lambda: write(fh), gate)
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
     with atomic_write(path, "w") as fh:

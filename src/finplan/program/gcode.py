@@ -380,14 +380,27 @@ def gcode_program(trajectory: "Trajectory", recipe: "Recipe") -> str:
 def write_gcode(trajectory: "Trajectory", recipe: "Recipe", path) -> None:
     """Write :func:`gcode_program` to ``path`` atomically, or to ``path`` if it is an open text stream.
 
-    The program passes the limits gate first (:func:`finplan.limits.enforce_trajectory`):
-    a LimitError writes nothing; no ``machine:`` limits warns.
+    The program passes the limits gate (:func:`finplan.limits.enforce_trajectory`, which reads the program
+    back): a LimitError writes nothing; no ``machine:`` limits warns.  To a file, the text is written to the
+    temporary file on a second thread while the gate runs on this one; the file takes ``path``'s name only
+    after both ended well (a failed gate leaves ``path`` as it was); to a device or a pipe, nothing before
+    the gate passed (:func:`finplan.fileio.write_beside_gate`).
     """
     from ..limits import enforce_trajectory
+    from .poses import is_text_stream
 
     text = gcode_program(trajectory, recipe)
-    enforce_trajectory(trajectory, recipe, program=text)
-    write_program_text(text, path)
+
+    def gate() -> None:
+        enforce_trajectory(trajectory, recipe, program=text)
+
+    if is_text_stream(path):
+        gate()
+        path.write(text)
+        return
+    from ..fileio import write_beside_gate
+
+    write_beside_gate(path, "w", lambda fh: fh.write(text), gate)
 
 
 def write_program_text(text: str, path) -> None:

@@ -11,9 +11,9 @@ from typing import TYPE_CHECKING, Any, Callable, TextIO
 import numpy as np
 
 from ..errors import FileInputError
-from ..fileio import WritebackFile, atomic_write, read_text, write_chunks
+from ..fileio import WritebackFile, atomic_write, read_text, write_beside_gate, write_chunks
 from ..jsonio import json_safe, json_text
-from ..threads import beside, helper_allowed, on_threads
+from ..threads import helper_allowed, on_threads
 from ..tolerances import TOL
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -285,14 +285,14 @@ def write_parquet(tr: "Trajectory", path: "str | os.PathLike[str]", gate: "Calla
 
     cols = _parquet_columns(tr)
     meta = {PARQUET_META_KEY: _parquet_doc(tr)}
-    with atomic_write(path, "wb") as fh:  # the disk write started as it goes (the final fsync has little left)
-        def write() -> None:
-            write_table(WritebackFile(fh), cols, meta, f"finplan {__version__}")
+    def write(fh: Any) -> None:  # the disk write started as it goes (the final fsync has little left)
+        write_table(WritebackFile(fh), cols, meta, f"finplan {__version__}")
 
-        if gate is None:
-            write()
-        else:
-            beside(write, gate)
+    if gate is None:
+        with atomic_write(path, "wb") as fh:
+            write(fh)
+    else:  # beside the gate to a file; to a device or a pipe nothing before the gate passed
+        write_beside_gate(path, "wb", write, gate)
     return Path(path)
 
 
