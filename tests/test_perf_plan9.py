@@ -479,3 +479,44 @@ def test_a_pipe_gets_nothing_before_the_gate_passed(tmp_path, fmt):
             assert data[:4] == b"PAR1" and data[-4:] == b"PAR1"
     finally:
         os.close(rfd)
+
+
+# --- the part's clearance: the exact nearest distance by a compiled k-d tree ----------------------------------
+
+@pytest.mark.parametrize("seed", range(16))
+def test_the_compiled_kd_tree_answers_as_ckdtrees_exact_query(seed):
+    """kinematics.reach._KdTree against scipy's cKDTree (eps = 0): the same distances bit for bit, inf where
+    none is within the bound; clouds with ties, flat ones, one point, queries on the points and far off."""
+    spatial = pytest.importorskip("scipy.spatial")
+    from finplan.kinematics import reach as R
+
+    if R._fg is None:
+        pytest.skip("finplan._fastgeom not built")
+    rng = np.random.default_rng(seed)
+    m = [1, 2, 9, 40, 1600, 2500][seed % 6]
+    pts = rng.normal(size=(m, 3)) * rng.uniform(1, 100, 3)
+    if seed % 4 == 0:
+        pts = np.round(pts)
+    if seed % 3 == 0:
+        pts[:, 2] = 0.0  # a flat cloud (the part's grid of a plate)
+    q = rng.normal(size=(1500, 3)) * 150
+    q[: min(m, 10)] = pts[: min(m, 10)]
+    q[10] = [1e6, -1e6, 3e5]
+    bound = float(rng.uniform(1, 400))
+    got = R._KdTree(pts).nearest(q, bound)
+    ref, _ = spatial.cKDTree(pts, balanced_tree=False, compact_nodes=False).query(q, distance_upper_bound=bound)
+    assert np.array_equal(_bits(got), _bits(ref))
+    assert np.isinf(got[10]) and np.all(got[: min(m, 10)] == 0.0)
+
+
+def test_a_robot_commands_clearance_imports_no_kd_tree_of_scipy():
+    import subprocess
+    import sys
+
+    code = ("import sys, warnings\nwarnings.simplefilter('ignore')\nimport numpy as np\n"
+            "from finplan.kinematics import reach as R\n"
+            "pts = np.random.default_rng(0).normal(size=(1600, 3)) * 50\n"
+            "t = R._tree(pts)\nd = R._nearest_mm(t, pts[:5] + 1.0, 500.0)\n"
+            "print(type(t).__name__, bool(np.all(d < 2.0)), 'scipy.spatial._ckdtree' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["_KdTree", "True", "False"]

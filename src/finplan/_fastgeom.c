@@ -41,6 +41,8 @@
  *                       (scipy NdBSpline's arithmetic).
  *   nearest_2d          the nearest of a plane chart's seed points to each chart point where it is certain to be
  *                       cKDTree's answer (ties left to it); reference: scipy's cKDTree.query.
+ *   nearest_dist        the distance from each query to the nearest point of a k-d tree, exact; reference:
+ *                       scipy's cKDTree.query with eps = 0 (the part's clearance, kinematics.reach).
  *   nurbs_rational, unit_normals
  *                       a NURBS surface's points and partials from the homogeneous ones, and its unit normals;
  *                       reference: nurbs.NurbsSurface.derivatives and .evaluate (numpy.cross, linalg.norm).
@@ -2214,6 +2216,102 @@ done:
     return result;
 }
 
+/* --- the nearest part point: a k-d tree's exact query ------------------------------------------------------ */
+
+/* nearest_dist(pts, dims, boxes, leaf, q, bound, out) -> None
+ * For each query point q (n, 3), the distance to the nearest of the tree's points pts (m, 3, in the tree's
+ * order: kinematics.reach._KdTree), sqrt((d0^2 + d1^2) + d2^2) with d = q - p as scipy's cKDTree computes it
+ * (its exact query, eps = 0), or +inf where none is nearer than `bound`.  Node k (root 0, children 2k + 1 and
+ * 2k + 2) covers rows [lo, hi) of pts, split at mid = lo + (hi - lo) / 2 (dims[k] >= 0), or is a leaf
+ * (dims[k] < 0, or at most `leaf` rows); boxes[k] (6: the rows' lowest x y z, then their highest) bounds its
+ * rows.  A node is skipped only where the squared distance to its box, summed as a point's is, is at least
+ * the best squared distance so far: no point in it can be nearer, rounding included (|fl(a - b)| grows with
+ * |a - b|, and the rounded sums with their terms), so the answer is the exact minimum. */
+static inline double box_d2(const double *bx, double q0, double q1, double q2) {
+    const double q[3] = {q0, q1, q2};
+    double acc = 0.0;
+    for (int k = 0; k < 3; k++) {
+        double g = 0.0;
+        if (q[k] < bx[k])
+            g = bx[k] - q[k];
+        else if (q[k] > bx[3 + k])
+            g = q[k] - bx[3 + k];
+        acc = acc + g * g;
+    }
+    return acc;
+}
+
+#define NN_STACK 256
+
+static PyObject *nearest_dist(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer pb, db, bb, qb, ob;
+    Py_ssize_t leaf;
+    double bound;
+    if (!PyArg_ParseTuple(args, "y*y*y*ny*dw*", &pb, &db, &bb, &leaf, &qb, &bound, &ob))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t m = pb.len / 24, n = qb.len / 24, nodes = db.len / 8;
+    if (pb.len != m * 24 || qb.len != n * 24 || bb.len != nodes * 48 || leaf < 1 || nodes < 1
+        || check_buf("nearest_dist", "out", &ob, n, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "nearest_dist: pts and q must be (., 3) float64, boxes (nodes, 6)");
+        goto done;
+    }
+    {
+        const double *P = (const double *)pb.buf, *Q = (const double *)qb.buf, *B = (const double *)bb.buf;
+        const int64_t *D = (const int64_t *)db.buf;
+        double *out = (double *)ob.buf;
+        const double b2 = bound * bound;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = 0; r < n; r++) {
+            const double q0 = Q[3 * r], q1 = Q[3 * r + 1], q2 = Q[3 * r + 2];
+            double best = b2;  /* squared; nothing at or beyond the bound is wanted */
+            int found = 0;
+            Py_ssize_t sn[NN_STACK], slo[NN_STACK], shi[NN_STACK];
+            int top = 0;
+            sn[0] = 0; slo[0] = 0; shi[0] = m; top = 1;
+            while (top > 0) {
+                top--;
+                const Py_ssize_t k = sn[top], lo = slo[top], hi = shi[top];
+                if (k < nodes && box_d2(B + 6 * k, q0, q1, q2) >= best)
+                    continue;
+                if (hi - lo <= leaf || k >= nodes || D[k] < 0 || top + 2 > NN_STACK) {
+                    for (Py_ssize_t i = lo; i < hi; i++) {
+                        const double d0 = q0 - P[3 * i], d1 = q1 - P[3 * i + 1], d2 = q2 - P[3 * i + 2];
+                        const double dd = ((0.0 + d0 * d0) + d1 * d1) + d2 * d2;
+                        if (dd < best) {
+                            best = dd;
+                            found = 1;
+                        }
+                    }
+                    continue;
+                }
+                const Py_ssize_t mid = lo + (hi - lo) / 2, a = 2 * k + 1, c = 2 * k + 2;
+                const double ga = a < nodes ? box_d2(B + 6 * a, q0, q1, q2) : 0.0;
+                const double gc = c < nodes ? box_d2(B + 6 * c, q0, q1, q2) : 0.0;
+                if (ga <= gc) {  /* the nearer child popped first */
+                    sn[top] = c; slo[top] = mid; shi[top] = hi; top++;
+                    sn[top] = a; slo[top] = lo; shi[top] = mid; top++;
+                } else {
+                    sn[top] = a; slo[top] = lo; shi[top] = mid; top++;
+                    sn[top] = c; slo[top] = mid; shi[top] = hi; top++;
+                }
+            }
+            out[r] = found ? sqrt(best) : INFINITY;
+        }
+        Py_END_ALLOW_THREADS
+        result = Py_None;
+        Py_INCREF(result);
+    }
+done:
+    PyBuffer_Release(&pb);
+    PyBuffer_Release(&db);
+    PyBuffer_Release(&bb);
+    PyBuffer_Release(&qb);
+    PyBuffer_Release(&ob);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
@@ -2246,6 +2344,8 @@ static PyMethodDef methods[] = {
     {"nurbs_rational", nurbs_rational, METH_VARARGS, "nurbs_rational(h, hu, hv, du, dv, s, su, sv) -> 0, or 1 (not finite)"},
     {"unit_normals", unit_normals, METH_VARARGS,
      "unit_normals(pts, su, sv, normal_rel, angle_rad, sign, out, bad) -> the number of bad rows"},
+    {"nearest_dist", nearest_dist, METH_VARARGS,
+     "nearest_dist(pts, dims, boxes, leaf, q, bound, out) -> None (the exact nearest distances, inf beyond bound)"},
     {"axis_grid", axis_grid, METH_VARARGS,
      "axis_grid(vs, faces, p) -> (tab, cell_start, cell_tri, bad, g0a, g0b, na, nb)"},
     {NULL, NULL, 0, NULL}};

@@ -38,6 +38,14 @@ from ..errors import InputError
 from ..tolerances import TOL
 from .joints import JointPath, pose_matrices, rot_z, solve_path
 
+try:  # the part's exact nearest-point query (optional; scipy's cKDTree answers the same without it)
+    from .. import _fastgeom as _fg
+
+    if not hasattr(_fg, "nearest_dist"):  # pragma: no cover - an extension built before it was added
+        _fg = None
+except ImportError:  # pragma: no cover - installed without a C compiler
+    _fg = None
+
 if TYPE_CHECKING:  # pragma: no cover
     from ..planning import Plan
     from ..robots.base import Arm
@@ -60,8 +68,6 @@ DEFAULT_LINK_RADIUS_MM = 50.0
 CLEARANCE_POSES = 2000
 #: capsule axis points further than this from the part's bounding box are measured to the box [mm]
 NEAR_PART_MM = 250.0
-#: relative slack of the approximate nearest-point query of a search
-_APPROX_EPS = 0.1
 #: points of the part's surface grid, per side
 PART_GRID = 40
 #: most poses of the thinned path a search evaluates each candidate on
@@ -158,25 +164,80 @@ def part_points_mm(plan: "Plan", n: int = PART_GRID) -> FloatArray | None:
 
 _TREES: dict[bytes, Any] = {}
 
+#: rows of a leaf of the part's k-d tree (:class:`_KdTree`)
+KD_LEAF = 8
+
+
+class _KdTree:
+    """The part's points as a k-d tree for ``finplan._fastgeom.nearest_dist``: the points reordered so that
+    node k (root 0, children 2k + 1, 2k + 2) covers rows [lo, hi), split at their middle row along the axis
+    of their largest spread (``dims[k]``, -1 for a leaf of at most :data:`KD_LEAF` rows), with the box of its
+    rows (``boxes[k]``: lowest x y z, highest x y z)."""
+
+    def __init__(self, points: FloatArray) -> None:
+        pts = np.array(points, dtype=float, order="C").reshape(-1, 3)
+        m = len(pts)
+        depth = max(int(np.ceil(np.log2(max(m, 1) / KD_LEAF))), 0) + 1
+        size = 2 ** (depth + 1)
+        self.dims = np.full(size, -1, dtype=np.int64)
+        self.boxes = np.zeros((size, 6))
+        self.boxes[:, :3], self.boxes[:, 3:] = np.inf, -np.inf  # an empty box: never nearer than the best
+        stack = [(0, 0, m)]
+        while stack:
+            k, lo, hi = stack.pop()
+            if k >= size or hi <= lo:
+                continue
+            seg = pts[lo:hi]
+            self.boxes[k, :3], self.boxes[k, 3:] = seg.min(axis=0), seg.max(axis=0)
+            if hi - lo <= KD_LEAF:
+                continue
+            dim = int(np.argmax(self.boxes[k, 3:] - self.boxes[k, :3]))
+            pts[lo:hi] = seg[np.argsort(seg[:, dim], kind="stable")]
+            mid = lo + (hi - lo) // 2
+            self.dims[k] = dim
+            stack += [(2 * k + 1, lo, mid), (2 * k + 2, mid, hi)]
+        self.points = pts
+
+    def nearest(self, q: FloatArray, bound: float) -> FloatArray:
+        """(n,) distance from each of ``q`` (n, 3) to its nearest point, exact; inf where none is nearer than
+        ``bound``."""
+        q = np.ascontiguousarray(q, dtype=float).reshape(-1, 3)
+        out = np.empty(len(q))
+        _fg.nearest_dist(self.points, self.dims, self.boxes, KD_LEAF, q, float(bound), out)
+        return out
+
 
 def _tree(points: FloatArray) -> Any:
-    """A k-d tree of the part's points, built once per point set (a search asks for it hundreds of times)."""
-    from scipy.spatial import cKDTree
-
+    """A k-d tree of the part's points, built once per point set (a search asks for it hundreds of times):
+    :class:`_KdTree` where ``finplan._fastgeom`` is built (without scipy.spatial's import, 0.4-0.5 s of a
+    robot command), else scipy's cKDTree; both answer the exact nearest distance, the same bits."""
     key = points.tobytes()
     if key not in _TREES:
         if len(_TREES) > 8:
             _TREES.clear()
-        _TREES[key] = cKDTree(points, balanced_tree=False, compact_nodes=False)
+        if _fg is not None:
+            _TREES[key] = _KdTree(points)
+        else:  # pragma: no cover - installed without a C compiler
+            from scipy.spatial import cKDTree
+
+            _TREES[key] = cKDTree(points, balanced_tree=False, compact_nodes=False)
     return _TREES[key]
+
+
+def _nearest_mm(tree: Any, q: FloatArray, bound: float) -> FloatArray:
+    """(n,) exact distance from each query to the tree's nearest point (inf where none is within ``bound``)."""
+    if isinstance(tree, _KdTree):
+        return tree.nearest(q, bound)
+    dn, _ = tree.query(q, distance_upper_bound=bound)  # pragma: no cover - scipy's, without the extension
+    return dn
 
 
 def clearance_mm(arm: "Arm", q_rad: FloatArray, base_T: FloatArray, part_points: FloatArray | None = None,
                  fixtures_mm: Sequence[Any] = (), approx: bool = False) -> FloatArray:
     """(n,) smallest distance between the arm's link capsules and the part points or fixture boxes [mm].
 
-    approx : a faster, still conservative figure (the nearest part point found within 10 %: the
-        distance is divided by 1.1), as a search uses it.
+    approx : accepted for the searches that asked for a faster figure; the distances to the part are exact
+        either way (the compiled k-d tree's exact query is faster than scipy's approximate one was).
 
     Negative: a link enters a box, or a part point lies inside a capsule.  A conservative figure: the
     capsule axis is sampled, and the half-spacing of its samples is subtracted.  +inf with nothing
@@ -201,9 +262,7 @@ def clearance_mm(arm: "Arm", q_rad: FloatArray, base_T: FloatArray, part_points:
         d = _box_distance(flat, pp.min(axis=0), pp.max(axis=0))
         near = d < NEAR_PART_MM
         if near.any():
-            eps = _APPROX_EPS if approx else 0.0
-            dn, _ = tree.query(flat[near], distance_upper_bound=2.0 * NEAR_PART_MM, eps=eps)
-            d[near] = np.minimum(dn / (1.0 + eps), 2.0 * NEAR_PART_MM)  # within 1 + eps of the true one
+            d[near] = np.minimum(_nearest_mm(tree, flat[near], 2.0 * NEAR_PART_MM), 2.0 * NEAR_PART_MM)
         out = np.minimum(out, np.min(d.reshape(n, -1) - slack, axis=1))
     for box in fixtures_mm:
         lo, hi = (np.asarray(c, float) for c in box)
