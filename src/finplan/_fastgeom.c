@@ -2262,11 +2262,21 @@ static PyObject *nearest_dist(PyObject *Py_UNUSED(self), PyObject *args) {
         const int64_t *D = (const int64_t *)db.buf;
         double *out = (double *)ob.buf;
         const double b2 = bound * bound;
+        Py_ssize_t last = -1;  /* the previous query's nearest point: the next one's first candidate */
         Py_BEGIN_ALLOW_THREADS
         for (Py_ssize_t r = 0; r < n; r++) {
             const double q0 = Q[3 * r], q1 = Q[3 * r + 1], q2 = Q[3 * r + 2];
             double best = b2;  /* squared; nothing at or beyond the bound is wanted */
             int found = 0;
+            if (last >= 0) {  /* a point's own distance: a bound the search can only lower (queries in a row
+                               * along a link are near each other, and so are their nearest points) */
+                const double d0 = q0 - P[3 * last], d1 = q1 - P[3 * last + 1], d2 = q2 - P[3 * last + 2];
+                const double dd = ((0.0 + d0 * d0) + d1 * d1) + d2 * d2;
+                if (dd < best) {
+                    best = dd;
+                    found = 1;
+                }
+            }
             Py_ssize_t sn[NN_STACK], slo[NN_STACK], shi[NN_STACK];
             int top = 0;
             sn[0] = 0; slo[0] = 0; shi[0] = m; top = 1;
@@ -2282,6 +2292,7 @@ static PyObject *nearest_dist(PyObject *Py_UNUSED(self), PyObject *args) {
                         if (dd < best) {
                             best = dd;
                             found = 1;
+                            last = i;
                         }
                     }
                     continue;
