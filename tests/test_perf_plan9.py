@@ -520,3 +520,40 @@ def test_a_robot_commands_clearance_imports_no_kd_tree_of_scipy():
             "print(type(t).__name__, bool(np.all(d < 2.0)), 'scipy.spatial._ckdtree' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["_KdTree", "True", "False"]
+
+
+# --- path stats: the dwell map's and the windows' sums by bincount ----------------------------------------
+
+def test_path_stats_sums_by_bincount_are_add_at_s(monkeypatch):
+    """dwell_map and direction_uniformity sum their shares by np.bincount in the order np.add.at added them
+    (corner by corner, chord by chord): the same map and figures, bit for bit, as with np.add.at (put back
+    here as the reference)."""
+    import warnings
+
+    from finplan.metrics import path as MP
+    from finplan.metrics import removal as MR
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+
+    warnings.simplefilter("ignore")
+    tr = plan(load_recipe(ROOT / "recipes" / "die-zigzag.yaml")).trajectory
+    fast_map = MR.dwell_map(tr, "gaussian", 1.0).depth
+    fast_dir = MP.direction_uniformity(tr.points_mm, tr.normals, 6.0)
+    fast_turns = MP.turn_angles_rad(tr.points_mm)
+    real_bincount = np.bincount
+
+    def add_at_bincount(x, weights=None, minlength=0):  # the reference: np.add.at into zeros
+        out = np.zeros(max(minlength, int(x.max()) + 1 if len(x) else 0))
+        np.add.at(out, x, weights)
+        return out
+
+    monkeypatch.setattr(np, "bincount", add_at_bincount)
+    ref_map = MR.dwell_map(tr, "gaussian", 1.0).depth
+    ref_dir = MP.direction_uniformity(tr.points_mm, tr.normals, 6.0)
+    monkeypatch.setattr(np, "bincount", real_bincount)
+    assert np.array_equal(_bits(fast_map), _bits(ref_map)) and fast_dir == ref_dir
+    d = np.diff(tr.points_mm, axis=0)
+    keep = np.linalg.norm(d, axis=1) > MP.TOL.turn_chord_mm
+    u = d[keep] / np.linalg.norm(d, axis=1)[keep][:, None]
+    ref_turns = np.arccos(np.clip(np.einsum("ij,ij->i", u[:-1], u[1:]), -1.0, 1.0))
+    assert np.array_equal(_bits(fast_turns), _bits(ref_turns))

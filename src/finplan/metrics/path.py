@@ -99,7 +99,7 @@ class PathStats:
 
 def _chords(points_mm: FloatArray) -> tuple[FloatArray, FloatArray]:
     d = np.diff(points_mm, axis=0)
-    ln = np.linalg.norm(d, axis=1)
+    ln = np.sqrt((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2])  # linalg.norm's sums, by columns
     keep = ln > TOL.turn_chord_mm
     return d[keep], ln[keep]
 
@@ -123,7 +123,7 @@ def direction_uniformity(points_mm: Any, normals: Any = None, window_mm: float =
     axes = plane_axes(np.asarray(normals, float) if normals is not None else np.array([[0.0, 0.0, 1.0]]))
     uv = p @ axes[:2].T
     d = np.diff(uv, axis=0)
-    ln = np.linalg.norm(d, axis=1)
+    ln = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # linalg.norm's sum, by columns
     keep = ln > TOL.null_vector
     d, ln = d[keep], ln[keep]
     mid = (0.5 * (uv[1:] + uv[:-1]))[keep]
@@ -134,10 +134,10 @@ def direction_uniformity(points_mm: Any, normals: Any = None, window_mm: float =
     cell = np.floor((mid - mid.min(axis=0)) / window_mm).astype(np.int64)
     key = cell[:, 0] * (int(cell[:, 1].max()) + 1) + cell[:, 1]
     _, inv = np.unique(key, return_inverse=True)
-    zs = np.zeros(inv.max() + 1, complex)
-    ls = np.zeros(inv.max() + 1)
-    np.add.at(zs, inv, z)
-    np.add.at(ls, inv, ln)
+    # per window, summed in the chords' order by bincount (as np.add.at did; a complex sum is its two parts')
+    m = int(inv.max()) + 1
+    zs = np.bincount(inv, weights=z.real, minlength=m) + 1j * np.bincount(inv, weights=z.imag, minlength=m)
+    ls = np.bincount(inv, weights=ln, minlength=m)
     local = float(np.abs(zs).sum() / ls.sum())
     return glob, local
 

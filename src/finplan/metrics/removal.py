@@ -136,9 +136,14 @@ def dwell_map(tr: "Trajectory", footprint: str = "gaussian", size_mm: float = 1.
     fx, fy = (pu - origin[0]) / g, (pv - origin[1]) / g
     ix, iy = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
     ax, ay = fx - ix, fy - iy
-    dwell = np.zeros(shape)
+    # the four corners' shares, one corner after the other, summed into the cells in that order by one bincount
+    # (it adds its weights in order, as np.add.at did corner by corner: the same sums)
+    idx, wts = [], []
     for dx, dy, ww in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay), (1, 1, ax * ay)):
-        np.add.at(dwell, (np.clip(ix + dx, 0, shape[0] - 1), np.clip(iy + dy, 0, shape[1] - 1)), w * ww)
+        idx.append(np.clip(ix + dx, 0, shape[0] - 1) * shape[1] + np.clip(iy + dy, 0, shape[1] - 1))
+        wts.append(w * ww)
+    dwell = np.bincount(np.concatenate(idx), weights=np.concatenate(wts),
+                        minlength=shape[0] * shape[1]).reshape(shape)
     k = footprint_kernel(footprint, size_mm, g)
     if min(dwell.shape + k.shape) > 1:  # scipy.fft alone: fftconvolve's sums, without scipy.signal's 0.5 s import
         from ..sim.removal import convolve_same
