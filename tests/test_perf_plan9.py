@@ -557,3 +557,65 @@ def test_path_stats_sums_by_bincount_are_add_at_s(monkeypatch):
     u = d[keep] / np.linalg.norm(d, axis=1)[keep][:, None]
     ref_turns = np.arccos(np.clip(np.einsum("ij,ij->i", u[:-1], u[1:]), -1.0, 1.0))
     assert np.array_equal(_bits(fast_turns), _bits(ref_turns))
+
+
+# --- the program writers' rotations without scipy -----------------------------------------------------------
+
+def test_rotations_are_scipys_bit_for_bit():
+    """program.rotations against scipy's Rotation (the reference): quaternion -> matrix, matrix -> quaternion,
+    matrix -> rotation vector, on random rotations, the identity and the half turns, tiny angles (the
+    series) and angles near a half turn (tool-down poses)."""
+    transform = pytest.importorskip("scipy.spatial.transform")
+    from finplan.program import rotations as RT
+
+    if RT._fg is None:
+        pytest.skip("finplan._fastgeom not built")
+    Rotation = transform.Rotation
+    rng = np.random.default_rng(9)
+    R = Rotation.random(20000, random_state=7).as_matrix()
+    R[:4] = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    small = Rotation.from_rotvec(rng.normal(size=(3000, 3)) * 1e-5).as_matrix()
+    half = Rotation.from_rotvec(np.array([np.pi - 1e-9, 0.0, 0.0]) + rng.normal(size=(3000, 3)) * 1e-7).as_matrix()
+    down = Rotation.from_euler("xyz", np.column_stack([np.full(3000, np.pi), rng.normal(0, 0.2, (3000, 2))])).as_matrix()
+    for m in (R, small, half, down):
+        assert np.array_equal(_bits(RT.rotvecs_of_matrices(m)), _bits(Rotation.from_matrix(m).as_rotvec()))
+        assert np.array_equal(_bits(RT.quats_of_matrices(m)), _bits(Rotation.from_matrix(m).as_quat()))
+    q = rng.normal(size=(20000, 4))
+    q[0] = [0.0, 0.0, 0.0, -1.0]
+    q[1] = [0.0, -1.0, 0.0, 0.0]  # w = 0: the canonical sign from x
+    assert np.array_equal(_bits(RT.matrix_of_quats(q)), _bits(Rotation.from_quat(q).as_matrix()))
+    qn = Rotation.from_quat(q).as_quat()  # scipy's normalised quaternions, as it keeps them
+    out = np.empty((len(qn), 3))
+    RT._fg.quat_rotvec(np.ascontiguousarray(qn), out)
+    assert np.array_equal(_bits(out), _bits(Rotation.from_quat(q).as_rotvec()))  # (qn: q normalised once)
+
+
+def test_rotations_leave_what_scipy_would_mend_or_refuse_to_scipy():
+    """A matrix scipy orthogonalises first (off by 1e-9) goes to scipy and gets its answer; a reflection gets
+    scipy's error; a zero quaternion too."""
+    transform = pytest.importorskip("scipy.spatial.transform")
+    from finplan.program import rotations as RT
+
+    Rotation = transform.Rotation
+    m = Rotation.random(50, random_state=1).as_matrix()
+    m[7] += 1e-9
+    assert np.array_equal(_bits(RT.rotvecs_of_matrices(m)), _bits(Rotation.from_matrix(m).as_rotvec()))
+    assert np.array_equal(_bits(RT.quats_of_matrices(m)), _bits(Rotation.from_matrix(m).as_quat()))
+    with pytest.raises(ValueError):
+        RT.quats_of_matrices(np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(ValueError):
+        RT.matrix_of_quats(np.zeros((1, 4)))
+
+
+def test_a_urscript_command_imports_no_scipy(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys, warnings\nwarnings.simplefilter('ignore')\n"
+            "from finplan.cli import main\n"
+            f"sys.argv = ['finplan', 'path', 'generate', {str(ROOT / 'recipes' / 'die-hilbert4.yaml')!r}, '--set', "
+            f"'robot.model=ur10', '--set', 'robot.base.xyz_mm=[-660,0,-110]', '-o', {str(tmp_path / 'p.script')!r}]\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules if m.startswith('scipy')}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]" and (tmp_path / "p.script").stat().st_size > 1000

@@ -4,9 +4,10 @@
  * arithmetic of a numpy reference in the same order, operation for operation, so its results are the
  * same bits; the reference stays the fallback where this module was not built (or where a function
  * hands a case back), and the tests compare the two bit for bit (tests/test_perf_path4.py).  The
- * transcendental functions stay numpy's (its arctan2 and arccos are not the C library's); the one
- * libm call is pow(x, 2.0), which timing._sq makes through numpy.float_power, called through a pointer
- * so that the compiler cannot fold it into x * x; square roots and divisions are IEEE's.  Build without
+ * transcendental functions of a numpy reference stay numpy's (its arctan2 and arccos are not the C
+ * library's); the libm calls are pow(x, 2.0), which timing._sq makes through numpy.float_power, called
+ * through a pointer so that the compiler cannot fold it into x * x, and quat_rotvec's atan2 and sin, whose
+ * reference (scipy's compiled Rotation) calls the C library's; square roots and divisions are IEEE's.  Build without
  * FMA contraction (-ffp-contract=off) and without fast-math.  Every loop runs with the GIL released, so
  * callers may run parts of one array on two threads.
  *
@@ -43,6 +44,8 @@
  *                       cKDTree's answer (ties left to it); reference: scipy's cKDTree.query.
  *   nearest_dist        the distance from each query to the nearest point of a k-d tree, exact; reference:
  *                       scipy's cKDTree.query with eps = 0 (the part's clearance, kinematics.reach).
+ *   quat_rotvec         rotation vectors of unit quaternions; reference: scipy's Rotation.as_rotvec (with the C
+ *                       library's atan2 and sin, as scipy's compiled backend: the one use of them here).
  *   nurbs_rational, unit_normals
  *                       a NURBS surface's points and partials from the homogeneous ones, and its unit normals;
  *                       reference: nurbs.NurbsSurface.derivatives and .evaluate (numpy.cross, linalg.norm).
@@ -2323,6 +2326,67 @@ done:
     return result;
 }
 
+/* --- rotation vectors of unit quaternions, as scipy's Rotation.as_rotvec -------------------------------- */
+
+/* quat_rotvec(q, out) -> None
+ * The rotation vectors (n, 3) [rad] of the unit quaternions q (n, 4, scalar last: x y z w), as scipy's
+ * Rotation.as_rotvec computes them (its compiled backend, with the C library's atan2 and sin: the same
+ * bits, tests/test_perf_plan9.py): the quaternion made canonical (w > 0, or the first non-zero of w, x, y, z
+ * positive), angle = 2 atan2(|xyz|, w) with |xyz| = sqrt((x^2 + y^2) + z^2), scale angle / sin(angle / 2), or
+ * 2 + a^2 / 12 + 7 a^4 / 2880 for an angle of at most 1e-3, times x y z.  The one place this module calls
+ * the C library's transcendental functions (scipy's values are those). */
+static PyObject *quat_rotvec(PyObject *Py_UNUSED(self), PyObject *args) {
+    Py_buffer qb, ob;
+    if (!PyArg_ParseTuple(args, "y*w*", &qb, &ob))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = qb.len / 32;
+    if (qb.len != n * 32 || check_buf("quat_rotvec", "out", &ob, n * 3, 8)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "quat_rotvec: q must be (n, 4) float64");
+        goto done;
+    }
+    {
+        const double *Q = (const double *)qb.buf;
+        double *out = (double *)ob.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t r = 0; r < n; r++) {
+            double x = Q[4 * r], y = Q[4 * r + 1], z = Q[4 * r + 2], w = Q[4 * r + 3];
+            int flip = w < 0.0;
+            if (w == 0.0) {
+                flip = flip || x < 0.0;
+                if (x == 0.0) {
+                    flip = flip || y < 0.0;
+                    if (y == 0.0)
+                        flip = flip || z < 0.0;
+                }
+            }
+            if (flip) {
+                x = -x; y = -y; z = -z; w = -w;
+            }
+            const double norm = sqrt((x * x + y * y) + z * z);
+            const double angle = 2.0 * atan2(norm, w);
+            double scale;
+            if (angle <= 1e-3) {
+                const double a2 = angle * angle;
+                scale = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0;
+            } else {
+                scale = angle / sin(angle / 2.0);
+            }
+            out[3 * r] = scale * x;
+            out[3 * r + 1] = scale * y;
+            out[3 * r + 2] = scale * z;
+        }
+        Py_END_ALLOW_THREADS
+        result = Py_None;
+        Py_INCREF(result);
+    }
+done:
+    PyBuffer_Release(&qb);
+    PyBuffer_Release(&ob);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"frames_transport", frames_transport, METH_VARARGS,
      "frames_transport(nrm, d0, d1, d2, pts, corners, rot, angle_tol, length_tol, reverse_lim, i0, i1, j0,\n"
@@ -2357,6 +2421,7 @@ static PyMethodDef methods[] = {
      "unit_normals(pts, su, sv, normal_rel, angle_rad, sign, out, bad) -> the number of bad rows"},
     {"nearest_dist", nearest_dist, METH_VARARGS,
      "nearest_dist(pts, dims, boxes, leaf, q, bound, out) -> None (the exact nearest distances, inf beyond bound)"},
+    {"quat_rotvec", quat_rotvec, METH_VARARGS, "quat_rotvec(q, out) -> None (scipy's Rotation.as_rotvec, the same bits)"},
     {"axis_grid", axis_grid, METH_VARARGS,
      "axis_grid(vs, faces, p) -> (tab, cell_start, cell_tri, bad, g0a, g0b, na, nb)"},
     {NULL, NULL, 0, NULL}};

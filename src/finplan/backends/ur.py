@@ -622,9 +622,7 @@ class URBackend:
         return Capabilities(write_program=True, stream=True, moves_hardware=bool(options.port))
 
     def warm_up(self) -> None:
-        import scipy.spatial.transform  # noqa: F401
-
-        from ..program import urscript  # noqa: F401
+        from ..program import rotations, urscript  # noqa: F401
 
     def check_recipe(self, recipe: "Recipe") -> None:
         """A recipe whose ``robot:`` is not a Universal Robots arm cannot run here (InputError)."""

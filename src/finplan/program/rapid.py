@@ -63,9 +63,9 @@ _RT = "[[%.3f,%.3f,%.3f],[%.6f,%.6f,%.6f,%.6f],[%d,%d,%d,%d],[9E9,9E9,9E9,9E9,9E
 
 def quat_wxyz(R: np.ndarray) -> np.ndarray:
     """(n, 4) unit quaternions (w, x, y, z), w >= 0, of (n, 3, 3) rotations."""
-    from scipy.spatial.transform import Rotation
+    from .rotations import quats_of_matrices  # scipy's Rotation.from_matrix(R).as_quat(), the same bits
 
-    xyzw = Rotation.from_matrix(np.asarray(R, float).reshape(-1, 3, 3)).as_quat()  # scipy: (x, y, z, w)
+    xyzw = quats_of_matrices(np.asarray(R, float).reshape(-1, 3, 3))  # scipy's order: (x, y, z, w)
     q = xyzw[:, [3, 0, 1, 2]]
     return q * np.where(q[:, :1] < 0, -1.0, 1.0)
 

@@ -133,11 +133,11 @@ def tcp_T(robot: Any, recipe: "Recipe") -> np.ndarray:
 
 def tool_poses_T(trajectory: "Trajectory") -> np.ndarray:
     """(n, 4, 4) the tool frame in the workpiece frame [mm] of every sample."""
-    from scipy.spatial.transform import Rotation
+    from .rotations import matrix_of_quats  # scipy's Rotation.from_quat(q).as_matrix(), the same bits
 
     q = np.asarray(trajectory.quats_wxyz, float)
     T = np.zeros((len(q), 4, 4))
-    T[:, :3, :3] = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # scipy order is (x, y, z, w)
+    T[:, :3, :3] = matrix_of_quats(q[:, [1, 2, 3, 0]])  # scipy's order is (x, y, z, w)
     T[:, :3, 3] = np.asarray(trajectory.points_mm, float)
     T[:, 3, 3] = 1.0
     return T

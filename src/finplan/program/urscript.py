@@ -59,12 +59,12 @@ def program_name(text: object, prefix: str = "finplan_") -> str:
 
 def pose_rotvec(T: np.ndarray) -> np.ndarray:
     """(n, 6) URScript poses ``[x, y, z, rx, ry, rz]`` [m, rad] of (n, 4, 4) transforms [mm]."""
-    from scipy.spatial.transform import Rotation
+    from .rotations import rotvecs_of_matrices  # scipy's Rotation.as_rotvec, the same bits, without its import
 
     T = np.asarray(T, float).reshape(-1, 4, 4)
     out = np.empty((len(T), 6))
     out[:, :3] = T[:, :3, 3] / _MM_PER_M
-    out[:, 3:] = Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
+    out[:, 3:] = rotvecs_of_matrices(T[:, :3, :3])
     return out
 
 
