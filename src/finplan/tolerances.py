@@ -60,6 +60,9 @@ class Tolerances:
     groove_row_um : a groove whose depth coordinate changes by less than this from one cell of a row to
         the next runs along the rows: the scratch kernel tests every cell of a row for it instead of its
         band (far above the rounding of the band's ends, which the band's two-cell margin covers) [um].
+    rotation_ortho : a rotation matrix is converted by finplan's own arithmetic (program.rotations, scipy's
+        in the same order) only where every entry of R R^T is within this of the identity's, half of
+        scipy's own 1e-12, so that scipy would take it as it is too (others go to scipy) [-].
     round_slack : a computed count (pieces, passes, decimal digits, tenths of mm/min) within this
         of an integer is that integer before ceil / floor: ``ceil(x - round_slack)`` [-].
     turn_cos : a chord cosine within this of cos(limit) is decided by the arc cosine itself
@@ -126,6 +129,7 @@ class Tolerances:
     round_slack: float = 1e-9
     level_floor_rel: float = 1e-9
     groove_row_um: float = 1e-6
+    rotation_ortho: float = 5e-13
     turn_cos: float = 1e-6
     newton_param: float = 1e-13
     seed_tie_rel: float = 1e-9

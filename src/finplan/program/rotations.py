@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._types import FloatArray
+from ..tolerances import TOL
 
 try:
     from .. import _fastgeom as _fg
@@ -24,8 +25,6 @@ except ImportError:  # pragma: no cover - installed without a C compiler
 
 __all__ = ["matrix_of_quats", "quats_of_matrices", "rotvecs_of_matrices"]
 
-#: a matrix is taken as orthogonal here only well inside scipy's own test (|R R^T - I| <= 1e-12 each)
-_ORTHO_TOL = 0.5e-12
 
 
 def matrix_of_quats(q_xyzw: FloatArray) -> FloatArray:
@@ -58,7 +57,7 @@ def _plainly_rotations(m: FloatArray) -> bool:
     if not np.all(np.isfinite(m)):
         return False
     g = np.einsum("nij,nkj->nik", m, m)
-    if not np.all(np.abs(g - np.eye(3)) <= _ORTHO_TOL):
+    if not np.all(np.abs(g - np.eye(3)) <= TOL.rotation_ortho):  # well inside scipy's own 1e-12
         return False
     return bool(np.all(np.linalg.det(m) > 0.5))
 
