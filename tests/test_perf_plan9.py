@@ -619,3 +619,28 @@ def test_a_urscript_command_imports_no_scipy(tmp_path):
             "print(sorted({m.split('.')[0] for m in sys.modules if m.startswith('scipy')}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]" and (tmp_path / "p.script").stat().st_size > 1000
+
+
+# --- the inputs' maker thread for light inputs only on long runs ---------------------------------------------
+
+def test_light_inputs_take_the_maker_thread_only_on_long_runs(monkeypatch):
+    """Seed 000's inputs only follow the path (no noise, vibration, tracking or payload): its loop makes them
+    itself below AHEAD_LIGHT_STEPS; seed 001's (noise, vibration, tracking) are made beside the loop from
+    AHEAD_THREAD_STEPS on.  (The same values either way: tests/test_perf_sim5.py.)"""
+    import warnings
+
+    from finplan.planning import plan
+    from finplan.recipe import load_recipe
+    from finplan.sim import cell
+
+    warnings.simplefilter("ignore")
+    monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
+    status = np.zeros(cell.K.N_STATUS_AHEAD, dtype=np.int64)
+    seen = {}
+    for name in ("sim-seed000-pidff", "sim-seed001-hybrid"):
+        r = load_recipe(ROOT / "recipes" / f"{name}.yaml")
+        li = cell.loop_inputs(plan(r).trajectory, r.process, 0)
+        light = cell._light_inputs(li.gi, float(r.process.sensor.noise_n))
+        seen[name] = (light, cell._ahead_wanted(False, 1_000_000, status, light),
+                      cell._ahead_wanted(False, cell.AHEAD_LIGHT_STEPS, status, light))
+    assert seen == {"sim-seed000-pidff": (True, False, True), "sim-seed001-hybrid": (False, True, True)}

@@ -26,6 +26,7 @@ def every_thread(monkeypatch):
 
     monkeypatch.setenv("FINPLAN_SIM_THREADS", "2")
     monkeypatch.setattr(cell, "AHEAD_THREAD_STEPS", 0)
+    monkeypatch.setattr(cell, "AHEAD_LIGHT_STEPS", 0)  # light inputs too
     monkeypatch.setattr(cell, "NOISE_THREAD_STEPS", 0)
     monkeypatch.setattr(engine, "STAGE_THREAD_STEPS", 0)
     return monkeypatch
@@ -69,6 +70,7 @@ def test_inputs_made_beside_the_loop_are_the_loops_own(every_thread):
     runs = []
     for ahead in (False, True):
         every_thread.setattr(cell, "AHEAD_THREAD_STEPS", 0 if ahead else 10 ** 12)
+        every_thread.setattr(cell, "AHEAD_LIGHT_STEPS", 0 if ahead else 10 ** 12)
         runs.append(cell.run_cell(traj, r.process, 7, duration_s=2.5))
     for name in FP.RUN_FIELDS:
         assert np.array_equal(getattr(runs[0], name), getattr(runs[1], name)), name
@@ -115,6 +117,7 @@ def test_a_diverging_run_with_its_inputs_made_beside_it_names_the_same_step(monk
     msgs = []
     for limit, stride in ((10 ** 12, 1), (0, 1), (0, 4)):
         monkeypatch.setattr(cell, "AHEAD_THREAD_STEPS", limit)
+        monkeypatch.setattr(cell, "AHEAD_LIGHT_STEPS", limit)
         with pytest.raises(SimulationDivergedError) as exc:
             cell.run_cell(traj, r.process, 0, out_stride=stride)
         msgs.append(str(exc.value))

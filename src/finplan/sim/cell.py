@@ -587,6 +587,10 @@ def run_cell(traj: Any, process: ProcessSpec, seed: int = 0, duration_s: float |
 #: control steps of a run from which the loop's inputs are made on a helper thread beside it (where a second
 #: CPU may be used: :func:`finplan.sim.pages.helper_cpus`)
 AHEAD_THREAD_STEPS = 100_000
+#: the same for light inputs (no sensor noise, vibration, tracking error or payload: the maker only follows
+#: the path, a few ns a step): below this the second thread saves less than its kernels cost to load in a
+#: new process (seed 000's pidff run of 635,000 steps: 0.07 s faster on one thread, the same values)
+AHEAD_LIGHT_STEPS = 2_000_000
 #: how long the inputs' maker sleeps when it is a whole ring ahead of the loop [s]
 AHEAD_SLEEP_S = 0.0002
 
@@ -597,7 +601,8 @@ def _step_generating(icfg: np.ndarray, P: np.ndarray, li: LoopInputs, out: np.nd
     loop makes them itself between its steps, or, for a long run where a second CPU may be used, a helper
     thread makes them at the same time (:class:`_Ahead`, ``gen == 2``: the same calls, the same values)."""
     none = np.zeros(1)
-    if not _ahead_wanted(python, li.n, status):
+    if not _ahead_wanted(python, li.n, status, _light_inputs(li.gi, 0.0 if li.noise is None or not li.noise.any()
+                                                               else 1.0)):
         gloop = K.gen_loop_py if python else K.gen_loop
         gloop(icfg, P, 1, li.G, li.gi, li.tr_t, li.tr_v, li.tr_q, li.sines, li.f_cmd, none, none, none, li.noise,
               none, out, status)
@@ -609,13 +614,22 @@ def _step_generating(icfg: np.ndarray, P: np.ndarray, li: LoopInputs, out: np.nd
         ahead.join()
 
 
-def _ahead_wanted(python: bool, n: int, status: np.ndarray) -> bool:
-    """Whether a run of n steps has its inputs made on a thread of its own (:class:`_Ahead`)."""
-    if python or not K.HAVE_NUMBA or n < AHEAD_THREAD_STEPS or status.shape[0] < K.N_STATUS_AHEAD:
+def _ahead_wanted(python: bool, n: int, status: np.ndarray, light: bool = False) -> bool:
+    """Whether a run of n steps has its inputs made on a thread of its own (:class:`_Ahead`); ``light``:
+    inputs that only follow the path (:func:`_light_inputs`), worth a thread from :data:`AHEAD_LIGHT_STEPS`."""
+    least = AHEAD_LIGHT_STEPS if light else AHEAD_THREAD_STEPS
+    if python or not K.HAVE_NUMBA or n < least or status.shape[0] < K.N_STATUS_AHEAD:
         return False
     from .pages import helper_cpus
 
     return helper_cpus() >= 2
+
+
+def _light_inputs(gi: np.ndarray, noise_std: float) -> bool:
+    """Whether the loop's inputs only follow the path: no sensor noise, vibration, tracking error or payload
+    (the integer constants of :func:`loop_inputs`)."""
+    return (noise_std == 0.0 and int(gi[K.GI_NTRACK]) == 0 and int(gi[K.GI_VIB]) == 0
+            and int(gi[K.GI_PAYLOAD]) == 0)
 
 
 def _loop_beside(icfg: np.ndarray, P: np.ndarray, li: LoopInputs, out: np.ndarray, status: np.ndarray,
@@ -805,7 +819,7 @@ def _run_lean(traj: Any, process: ProcessSpec, seed: int, duration_s: float | No
         part.gi[K.GI_OMASK] = K.RING_MASK  # the planned z and the surface error in a ring
         n = part.n
         n_t = -(-n // stride)  # the steps 0, stride, 2 stride, ...
-        ahead = _ahead_wanted(python, n, status) and 0.0 <= noise_std < math.inf
+        ahead = _ahead_wanted(python, n, status, _light_inputs(part.gi, noise_std)) and 0.0 <= noise_std < math.inf
         # beside a path work that says which samples it needs: the planned x, y and direction in a ring too
         ring_path = ahead and beside is not None and hasattr(beside, "gather_plans") and PATH_RING
         keep = {r: n_t for r in K.LEAN_ROWS + (K.O_TERR,)}
