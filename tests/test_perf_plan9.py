@@ -644,3 +644,22 @@ def test_light_inputs_take_the_maker_thread_only_on_long_runs(monkeypatch):
         seen[name] = (light, cell._ahead_wanted(False, 1_000_000, status, light),
                       cell._ahead_wanted(False, cell.AHEAD_LIGHT_STEPS, status, light))
     assert seen == {"sim-seed000-pidff": (True, False, True), "sim-seed001-hybrid": (False, True, True)}
+
+
+def test_distance_to_polygon_in_blocks_is_the_same_and_bounded(monkeypatch):
+    """distance_to_polygon in blocks of points: the same distances as all at once (each point's own), and
+    never more than DISTANCE_BLOCK_PAIRS point-edge pairs at a time."""
+    from finplan.toolpaths import region as RG
+
+    rng = np.random.default_rng(4)
+    th = np.sort(rng.uniform(0, 2 * np.pi, 700))
+    poly = np.column_stack([np.cos(th), np.sin(th)]) * rng.uniform(0.8, 1.2, (700, 1))
+    p = rng.uniform(-1.5, 1.5, (5003, 2))
+    whole = RG._distance_to_polygon(p, poly)
+    sizes = []
+    real = RG._distance_to_polygon
+    monkeypatch.setattr(RG, "_distance_to_polygon", lambda q, g: sizes.append(len(q) * len(g)) or real(q, g))
+    monkeypatch.setattr(RG, "DISTANCE_BLOCK_PAIRS", 100_000)
+    got = RG.distance_to_polygon(p, poly)
+    assert np.array_equal(_bits(got), _bits(whole))
+    assert len(sizes) > 1 and max(sizes) <= 100_000

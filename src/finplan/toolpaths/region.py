@@ -200,8 +200,26 @@ def inside_trim(trim: list[FloatArray], u: FloatArray, v: FloatArray) -> BoolArr
     return ok
 
 
+#: point-edge pairs of one block of :func:`distance_to_polygon` (its temporaries stay near 100 MB)
+DISTANCE_BLOCK_PAIRS = 2_000_000
+
+
 def distance_to_polygon(p: FloatArray, poly: FloatArray) -> FloatArray:
-    """(n,) distance from each point to the polygon's boundary [mm]."""
+    """(n,) distance from each point to the polygon's boundary [mm].
+
+    In blocks of points of at most :data:`DISTANCE_BLOCK_PAIRS` point-edge pairs (each point's distance is
+    its own: the same values as all at once, in bounded memory: 100,000 points against a 3,000-edge trim
+    took 5 GB at once)."""
+    p = np.asarray(p, float)
+    poly = np.asarray(poly, float)
+    step = max(1, DISTANCE_BLOCK_PAIRS // max(len(poly), 1))
+    if len(p) <= step:
+        return _distance_to_polygon(p, poly)
+    return np.concatenate([_distance_to_polygon(p[a:a + step], poly) for a in range(0, len(p), step)])
+
+
+def _distance_to_polygon(p: FloatArray, poly: FloatArray) -> FloatArray:
+    """:func:`distance_to_polygon` of one block of points."""
     a = poly[None, :, :]
     b = np.roll(poly, -1, axis=0)[None, :, :]
     ab = b - a
