@@ -233,12 +233,10 @@ def _nearest_mm(tree: Any, q: FloatArray, bound: float) -> FloatArray:
 
 
 def clearance_mm(arm: "Arm", q_rad: FloatArray, base_T: FloatArray, part_points: FloatArray | None = None,
-                 fixtures_mm: Sequence[Any] = (), approx: bool = False) -> FloatArray:
+                 fixtures_mm: Sequence[Any] = ()) -> FloatArray:
     """(n,) smallest distance between the arm's link capsules and the part points or fixture boxes [mm].
 
-    approx : accepted for the searches that asked for a faster figure; the distances to the part are exact
-        either way (the compiled k-d tree's exact query is faster than scipy's approximate one was).
-
+    The distances to the part's points are exact (the nearest point of a k-d tree, :func:`_nearest_mm`).
     Negative: a link enters a box, or a part point lies inside a capsule.  A conservative figure: the
     capsule axis is sampled, and the half-spacing of its samples is subtracted.  +inf with nothing
     to collide with.
@@ -444,7 +442,7 @@ def best_start_branch(arm: "Arm", robot: "RobotSpec", tr: "Trajectory", base_T: 
         jp = solve_path(arm, robot, thin, spin_offset_rad=spin_offset_rad, base_T=base_T, tcp_T=tcp_T,
                         start_branch=b)
         ok = np.all(np.isfinite(jp.q_rad), axis=1)
-        cl = clearance_mm(arm, jp.q_rad[ok], base_T, part, fixtures, approx=True) if ok.any() else np.array([-np.inf])
+        cl = clearance_mm(arm, jp.q_rad[ok], base_T, part, fixtures) if ok.any() else np.array([-np.inf])
         c = float(np.min(cl)) if len(cl) else -np.inf
         frac, flips, changes, margin = _score(jp)
         score = (frac, c >= 0.0, flips, changes, margin if c >= 0.0 else c, c)
@@ -713,7 +711,7 @@ def search_reach(plan: "Plan", arm: "Arm", robot: "RobotSpec", *, spins_deg: Seq
                 idx = np.searchsorted(thin.t_s, few.t_s)
                 q = jp.q_rad[np.clip(idx, 0, jp.n - 1)]
                 q = q[np.all(np.isfinite(q), axis=1)]
-                c = float(np.min(clearance_mm(arm, q, B, part, fixtures, approx=True))) if len(q) else -np.inf
+                c = float(np.min(clearance_mm(arm, q, B, part, fixtures))) if len(q) else -np.inf
             scored[(k, spin)] = (frac, c >= 0.0, flips, changes, margin if c >= 0.0 else min(c, 0.0), -k)
         return scored[(k, spin)]
 

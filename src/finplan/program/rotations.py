@@ -69,6 +69,11 @@ def quats_of_matrices(R: FloatArray) -> FloatArray:
         from scipy.spatial.transform import Rotation
 
         return Rotation.from_matrix(m).as_quat()
+    return _quats_plain(m)
+
+
+def _quats_plain(m: FloatArray) -> FloatArray:
+    """:func:`quats_of_matrices` of matrices :func:`_plainly_rotations` passed."""
     tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
     choice = np.argmax(np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], tr], axis=-1), axis=-1)
     cases = (
@@ -93,7 +98,7 @@ def rotvecs_of_matrices(R: FloatArray) -> FloatArray:
         from scipy.spatial.transform import Rotation
 
         return Rotation.from_matrix(m).as_rotvec()
-    q = np.ascontiguousarray(quats_of_matrices(m))
+    q = np.ascontiguousarray(_quats_plain(m))
     out = np.empty((len(q), 3))
     _fg.quat_rotvec(q, out)
     return out
